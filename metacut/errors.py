@@ -1,0 +1,17 @@
+"""Exceptions raised for user mistakes; the CLI prints their message without a traceback."""
+
+
+class MetacutError(Exception):
+    """Base of every error metacut raises for bad input; the message says what to do."""
+
+
+class MeshError(MetacutError, ValueError):
+    """A surface mesh file is missing, unreadable, or has a defect (names file and defect)."""
+
+
+class OrganFileError(MetacutError, ValueError):
+    """An organ file is missing, truncated, corrupt, or of an unsupported format version."""
+
+
+class BuildError(MetacutError, ValueError):
+    """Metaball construction cannot go on with the given input or parameters."""
