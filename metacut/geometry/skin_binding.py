@@ -1,0 +1,104 @@
+"""Binding surface vertices to spheres (skinning weights), and the rest-pose blend they define.
+
+Weights follow Pan et al. 2015 eq. 13: ``f(d, r) = exp(-(d - r)^2 / r^2)`` with ``d = |v - c|``,
+largest for a vertex on the sphere's surface. A vertex binds to its ``max_spheres`` best spheres
+among those it can *see* through the organ: the segment from the vertex to the sphere centre must
+stay inside (checked by winding number at points along it), so a vertex never binds across a
+fold or a thin gap. Weights are normalised (partition of unity).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from metacut.geometry.surface_query import SurfaceQuery
+
+
+def bind_skin(
+    vertices: np.ndarray,
+    centers: np.ndarray,
+    radii: np.ndarray,
+    query: SurfaceQuery,
+    *,
+    max_spheres: int = 4,
+    candidates: int = 12,
+    visibility_samples: int = 6,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Skin binding of each surface vertex.
+
+    Args:
+        vertices: (V, 3) float64 rest surface vertices, m.
+        centers: (S, 3) float64 rest sphere centres, m.
+        radii: (S,) float64 rest radii, m.
+        query: inside queries of the organ surface.
+        max_spheres: K, spheres per vertex.
+        candidates: spheres considered per vertex (nearest by surface gap ``d - r``).
+        visibility_samples: points tested along each vertex–centre segment.
+
+    Returns:
+        indices (V, K) int64 and weights (V, K) float64; each row of weights sums to 1, unused
+        slots have weight 0 and repeat the row's first index.
+    """
+    sphere_count = len(radii)
+    k_near = min(4 * candidates, sphere_count)
+    _, near = cKDTree(centers).query(vertices, k=k_near)
+    near = np.asarray(near, dtype=np.int64).reshape(len(vertices), k_near)
+    gap = np.linalg.norm(vertices[:, None] - centers[near], axis=2) - radii[near]
+    pick = np.argsort(gap, axis=1, kind="stable")[:, : min(candidates, k_near)]
+    cand = np.take_along_axis(near, pick, axis=1)
+    gap = np.take_along_axis(gap, pick, axis=1)
+    visible = _visible(vertices, centers, cand, gap, query, visibility_samples)
+    score = np.exp(-((gap / radii[cand]) ** 2))
+    score = np.where(visible, score, -1.0)
+    order = np.argsort(-score, axis=1, kind="stable")[:, :max_spheres]
+    indices = np.take_along_axis(cand, order, axis=1)
+    weights = np.maximum(np.take_along_axis(score, order, axis=1), 0.0)
+    blind = weights.sum(axis=1) == 0.0
+    indices[blind, 0] = cand[blind, 0]
+    weights[blind, 0] = 1.0
+    unused = weights == 0.0
+    indices = np.where(unused, indices[:, :1], indices)
+    weights /= weights.sum(axis=1, keepdims=True)
+    return indices, weights
+
+
+def _visible(
+    vertices: np.ndarray,
+    centers: np.ndarray,
+    cand: np.ndarray,
+    gap: np.ndarray,
+    query: SurfaceQuery,
+    samples: int,
+) -> np.ndarray:
+    """(V, C) bool: the segment vertex → centre stays inside the organ (or the vertex is in the ball)."""
+    t = np.linspace(0.1, 0.95, samples)
+    start = vertices[:, None, None, :]
+    end = centers[cand][:, :, None, :]
+    points = start + t[None, None, :, None] * (end - start)
+    inside = query.inside(points.reshape(-1, 3)).reshape(cand.shape + (samples,))
+    return inside.all(axis=2) | (gap < 0.0)
+
+
+def blend_skin(
+    indices: np.ndarray,
+    weights: np.ndarray,
+    rest_vertices: np.ndarray,
+    rest_centers: np.ndarray,
+    centers: np.ndarray,
+    rotations: np.ndarray | None = None,
+) -> np.ndarray:
+    """Skinned vertex positions ``v = sum_j w_j (c_j + R_j (v0 - c0_j))`` (numpy reference).
+
+    Args:
+        indices, weights: (V, K) binding from :func:`bind_skin`.
+        rest_vertices: (V, 3) m. rest_centers, centers: (S, 3) m.
+        rotations: (S, 3, 3) per-sphere rotations, or None for identity.
+
+    Returns:
+        (V, 3) float64, m. At rest (centers = rest_centers, no rotation) it returns rest_vertices.
+    """
+    offsets = rest_vertices[:, None, :] - rest_centers[indices]
+    if rotations is not None:
+        offsets = np.einsum("vkab,vkb->vka", rotations[indices], offsets)
+    return np.einsum("vk,vka->va", weights, centers[indices] + offsets)

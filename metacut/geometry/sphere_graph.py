@@ -1,0 +1,135 @@
+"""The link graph between spheres: capped overlap links that keep each shell connected.
+
+Link rule (Pan eq. 5 with a connectivity guarantee, algorithms.md Sect. 1.6):
+1. candidate pairs are the overlapping pairs (``|c_i - c_j| < r_i + r_j``) plus, so that no sphere is
+   isolated, each sphere's few nearest spheres by surface gap; only pairs within one shell;
+2. a maximum spanning forest on overlap depth ``r_i + r_j - |c_i - c_j|`` (Kruskal, strongest first)
+   makes every shell one connected component;
+3. each sphere is then filled up to ``max_links`` with its strongest remaining overlaps, a pair being
+   added only while both ends are under the cap.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+
+def candidate_pairs(
+    centers: np.ndarray, radii: np.ndarray, shells: np.ndarray, *, nearest: int = 4
+) -> tuple[np.ndarray, np.ndarray]:
+    """Overlapping pairs and each sphere's ``nearest`` neighbours by surface gap, within a shell.
+
+    Returns:
+        pairs (P, 2) int64 with i < j, sorted, and their overlap depth (P,) float64, m
+        (negative for pairs that do not touch).
+    """
+    tree = cKDTree(centers)
+    overlap = tree.query_pairs(r=2.0 * float(radii.max()), output_type="ndarray").astype(np.int64)
+    k = min(nearest + 1, len(radii))
+    _, near = tree.query(centers, k=k)
+    near = np.asarray(near).reshape(len(radii), k)
+    source = np.repeat(np.arange(len(radii)), k)
+    knn = np.stack([source, near.ravel()], axis=1)
+    pairs = np.vstack([overlap.reshape(-1, 2), knn])
+    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+    pairs = np.unique(np.sort(pairs, axis=1), axis=0)
+    pairs = pairs[shells[pairs[:, 0]] == shells[pairs[:, 1]]]
+    depth = radii[pairs[:, 0]] + radii[pairs[:, 1]] - np.linalg.norm(
+        centers[pairs[:, 0]] - centers[pairs[:, 1]], axis=1
+    )
+    keep = (depth > 0.0) | _is_knn(pairs, near)
+    return pairs[keep], depth[keep]
+
+
+def _is_knn(pairs: np.ndarray, near: np.ndarray) -> np.ndarray:
+    """True for pairs (i, j) where j is among i's nearest or i among j's."""
+    a = (near[pairs[:, 0]] == pairs[:, 1][:, None]).any(axis=1)
+    b = (near[pairs[:, 1]] == pairs[:, 0][:, None]).any(axis=1)
+    return a | b
+
+
+@njit(cache=True)
+def _find(parent, a):
+    while parent[a] != a:
+        parent[a] = parent[parent[a]]
+        a = parent[a]
+    return a
+
+
+@njit(cache=True)
+def _capped_links(pairs, order, sphere_count, max_links):
+    """Kruskal spanning forest over ``order`` (strongest first), then fill up to the cap."""
+    parent = np.arange(sphere_count)
+    degree = np.zeros(sphere_count, dtype=np.int64)
+    chosen = np.zeros(pairs.shape[0], dtype=np.bool_)
+    for e in order:
+        a, b = pairs[e, 0], pairs[e, 1]
+        ra, rb = _find(parent, a), _find(parent, b)
+        if ra != rb:
+            parent[ra] = rb
+            chosen[e] = True
+            degree[a] += 1
+            degree[b] += 1
+    for e in order:
+        a, b = pairs[e, 0], pairs[e, 1]
+        if not chosen[e] and degree[a] < max_links and degree[b] < max_links:
+            chosen[e] = True
+            degree[a] += 1
+            degree[b] += 1
+    return chosen
+
+
+def build_links(
+    centers: np.ndarray, radii: np.ndarray, shells: np.ndarray, *, max_links: int = 9
+) -> np.ndarray:
+    """Links between spheres by the rule in the module docstring.
+
+    Args:
+        centers: (S, 3) float64, m.
+        radii: (S,) float64, m.
+        shells: (S,) int64 shell index of each sphere (spheres of different shells never link).
+        max_links: cap on links per sphere (the spanning forest may exceed it at a hub).
+
+    Returns:
+        (L, 2) int64 pairs with i < j, sorted lexicographically.
+    """
+    if len(radii) < 2:
+        return np.zeros((0, 2), dtype=np.int64)
+    pairs, depth = candidate_pairs(centers, radii, shells)
+    order = np.lexsort((pairs[:, 1], pairs[:, 0], -depth)).astype(np.int64)
+    chosen = _capped_links(pairs, order, len(radii), max_links)
+    return pairs[chosen]
+
+
+def adjacency_csr(links: np.ndarray, sphere_count: int) -> tuple[np.ndarray, np.ndarray]:
+    """CSR adjacency of an undirected link list: offsets (S+1,) and sorted neighbours (2L,) int64."""
+    both = np.vstack([links, links[:, ::-1]])
+    order = np.lexsort((both[:, 1], both[:, 0]))
+    both = both[order]
+    offsets = np.zeros(sphere_count + 1, dtype=np.int64)
+    np.add.at(offsets, both[:, 0] + 1, 1)
+    return np.cumsum(offsets), both[:, 1].astype(np.int64)
+
+
+def component_count(links: np.ndarray, sphere_count: int) -> int:
+    """Number of connected components of the link graph (isolated spheres count as one each)."""
+    graph = coo_matrix(
+        (np.ones(len(links)), (links[:, 0], links[:, 1])), shape=(sphere_count, sphere_count)
+    )
+    return int(connected_components(graph, directed=False)[0])
+
+
+def laplacian_rest(centers: np.ndarray, offsets: np.ndarray, neighbors: np.ndarray) -> np.ndarray:
+    """Rest Laplacian coordinates ``L_i = c_i - mean_{j in N(i)} c_j`` (Pan eq. 9–11), (S, 3) m.
+
+    A sphere without neighbours gets L = 0.
+    """
+    counts = np.diff(offsets)
+    sums = np.zeros_like(centers)
+    np.add.at(sums, np.repeat(np.arange(len(centers)), counts), centers[neighbors])
+    mean = np.where(counts[:, None] > 0, sums / np.maximum(counts, 1)[:, None], centers)
+    return centers - mean
