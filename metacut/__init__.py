@@ -1,6 +1,35 @@
-"""metacut: real-time interactive dissection of digital organs (metaballs + meshfree nodes)."""
+"""metacut: real-time interactive dissection of digital organs (metaballs + meshfree nodes).
+
+The public API::
+
+    import metacut as mc
+    organ = mc.build_organ("liver.obj", texture="liver.png", scale=0.03, spheres=500, seed=1)
+    organ.report(); organ.save("liver.organ")
+    organ = mc.load_organ("liver.organ")
+    organ = mc.default_organ()
+"""
 
 from metacut.errors import BuildError, MeshError, MetacutError, OrganFileError
+from metacut.io.surface_mesh import SurfaceMesh, load_surface_mesh
+from metacut.model.builder import BuildParameters, build_organ
+from metacut.model.organ import Organ, load_organ
 
-__all__ = ["BuildError", "MeshError", "MetacutError", "OrganFileError"]
+__all__ = [
+    "BuildError",
+    "BuildParameters",
+    "MeshError",
+    "MetacutError",
+    "Organ",
+    "OrganFileError",
+    "SurfaceMesh",
+    "build_organ",
+    "default_organ",
+    "load_organ",
+    "load_surface_mesh",
+]
 __version__ = "0.1.0"
+
+
+def default_organ(*, spheres: int = 500, seed: int = 0, quiet: bool = True) -> Organ:
+    """The built-in procedural liver, built into an organ model."""
+    return build_organ(None, spheres=spheres, seed=seed, quiet=quiet)

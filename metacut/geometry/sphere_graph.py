@@ -61,8 +61,9 @@ def _find(parent, a):
 
 
 @njit(cache=True)
-def _capped_links(pairs, order, sphere_count, max_links):
-    """Kruskal spanning forest over ``order`` (strongest first), then fill up to the cap."""
+def _capped_links(pairs, depth, order, sphere_count, max_links):
+    """Kruskal spanning forest over ``order`` (strongest first), then fill up to the cap with
+    overlapping pairs (``depth > 0``)."""
     parent = np.arange(sphere_count)
     degree = np.zeros(sphere_count, dtype=np.int64)
     chosen = np.zeros(pairs.shape[0], dtype=np.bool_)
@@ -76,7 +77,7 @@ def _capped_links(pairs, order, sphere_count, max_links):
             degree[b] += 1
     for e in order:
         a, b = pairs[e, 0], pairs[e, 1]
-        if not chosen[e] and degree[a] < max_links and degree[b] < max_links:
+        if not chosen[e] and depth[e] > 0.0 and degree[a] < max_links and degree[b] < max_links:
             chosen[e] = True
             degree[a] += 1
             degree[b] += 1
@@ -101,7 +102,7 @@ def build_links(
         return np.zeros((0, 2), dtype=np.int64)
     pairs, depth = candidate_pairs(centers, radii, shells)
     order = np.lexsort((pairs[:, 1], pairs[:, 0], -depth)).astype(np.int64)
-    chosen = _capped_links(pairs, order, len(radii), max_links)
+    chosen = _capped_links(pairs, depth, order, len(radii), max_links)
     return pairs[chosen]
 
 

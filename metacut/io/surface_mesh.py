@@ -104,9 +104,10 @@ def load_surface_mesh(
     path = Path(path)
     factor = _scale_factor(scale, units)
     vertices, faces, corner_uvs, notes = _read_triangles(path)
-    image = _texture_image(path, texture, corner_uvs is not None, notes)
+    texture_notes: list[str] = []
+    image = _texture_image(path, texture, corner_uvs is not None, texture_notes)
     checked = validate_surface(vertices, faces, source=str(path), repair=repair)
-    notes.extend(checked.notes)
+    notes.extend([*checked.notes, *texture_notes])
     if corner_uvs is not None:
         corner_uvs = np.ascontiguousarray(corner_uvs.reshape(-1, 2)[checked.corner_sources])
     if factor != 1.0:

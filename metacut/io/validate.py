@@ -144,12 +144,12 @@ def checked_faces(faces: np.ndarray, *, vertex_count: int, source: str) -> np.nd
 
 def require_finite(values: np.ndarray, *, what: str, source: str) -> None:
     """MeshError naming ``what`` if any row of ``values`` (N, ...) holds a NaN or infinity."""
-    rows = ~np.isfinite(values.reshape(values.shape[0], -1)).all(axis=1)
+    rows = (~np.isfinite(values)).any(axis=tuple(range(1, values.ndim)))
     if rows.any():
         first = values[int(np.flatnonzero(rows)[0])]
         raise MeshError(
-            f"{source}: {int(rows.sum())} {what} have NaN or infinite coordinates "
-            f"(e.g. {first.tolist()}); fix or remove them in the file"
+            f"{source}: {what} with NaN or infinite coordinates: {int(rows.sum())} of "
+            f"{rows.size} (e.g. {first.tolist()}); fix or remove them in the file"
         )
 
 
@@ -239,7 +239,10 @@ def _without_degenerate(vertices, faces, corners, source, repair, notes) -> tupl
             "tool"
         )
     if count == faces.shape[0]:
-        raise MeshError(f"{source}: all {count} faces are degenerate (zero area); nothing is left")
+        raise MeshError(
+            f"{source}: every face is degenerate (repeated vertex or zero area), so nothing is "
+            "left; check the file's coordinates and units"
+        )
     notes.append(f"removed {_counted(count, 'degenerate face')} (repeated vertex or zero area)")
     return faces[~bad], corners[~bad]
 

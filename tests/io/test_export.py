@@ -15,7 +15,9 @@ from metacut.errors import MetacutError
 from metacut.io.export import read_sph, write_sph, write_surface_obj
 from metacut.io.surface_mesh import SurfaceMesh
 
-LIVER_SPH = Path("/work/shared/data/sofa/liver.sph")
+from tests.conftest import SHARED_DATA
+
+LIVER_SPH = SHARED_DATA / "sofa" / "liver.sph"
 
 
 def parse_like_sofa(text: str) -> tuple[list[list[float]], list[str]]:

@@ -1,0 +1,7 @@
+"""``python -m metacut`` runs the command-line interface."""
+
+import sys
+
+from metacut.cli import main
+
+sys.exit(main())
