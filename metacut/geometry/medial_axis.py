@@ -62,7 +62,11 @@ def medial_candidates(
     """
     samples, _ = sample_surface(query.vertices, query.faces, sample_count, rng)
     samples = np.unique(np.vstack([query.vertices, samples]), axis=0)
+    jitter = 1e-7 * float(np.linalg.norm(np.ptp(query.vertices, axis=0)))
     for round_index in range(refine_rounds + 1):
+        # Co-planar and co-spherical samples (boxes, balls) make Qhull crawl; a deterministic
+        # jitter of 1e-7 of the diagonal makes the input generic at no cost in accuracy.
+        samples = samples + rng.normal(scale=jitter, size=samples.shape)
         tets = Delaunay(samples).simplices.astype(np.int64)
         centers, voronoi_radii, _ = tetrahedron_circumcenters(samples, tets)
         lower, upper = query.vertices.min(axis=0), query.vertices.max(axis=0)
@@ -70,6 +74,10 @@ def medial_candidates(
         centers, voronoi_radii = centers[in_box], voronoi_radii[in_box]
         inside = query.inside(centers)
         centers, voronoi_radii = centers[inside], voronoi_radii[inside]
+        # The Voronoi radius bounds D(c) from above; thin on it first, so the exact (and, for
+        # points far from the surface, slow) distance query runs on one centre per cell only.
+        big = voronoi_radii >= min_radius
+        centers, voronoi_radii = thin_candidates(centers[big], voronoi_radii[big], min_radius=min_radius)
         distance, _, closest = query.closest(centers)
         if round_index == refine_rounds:
             break

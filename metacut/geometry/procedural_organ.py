@@ -256,7 +256,7 @@ def _marching_surface(shape: _LiverShape, outline: cKDTree) -> tuple[np.ndarray,
     # A positive border guarantees a closed surface.
     field = np.pad(field, 1, constant_values=h)
     vertices, faces, _, _ = marching_cubes(
-        field, 0.0, spacing=(h, h, h), gradient_direction="ascent", allow_degenerate=False
+        field, 0.0, spacing=(h, h, h), gradient_direction="descent", allow_degenerate=False
     )
     origin = np.array([xs[0], ys[0], zs[0]]) - h
     return vertices.astype(np.float64) + origin, faces.astype(np.int64)

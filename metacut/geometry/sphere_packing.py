@@ -86,9 +86,13 @@ def fill_vacancies(
     all_c, all_r = centers, radii
     new_c, new_r = [np.zeros((0, 3))], [np.zeros(0)]
     for _ in range(rounds):
+        if len(all_r) < 2:
+            break
         k = min(neighbors + 1, len(all_r))
         tree = cKDTree(all_c)
-        _, nearest = tree.query(all_c, k=min(4 * k, len(all_r)))
+        k_query = min(4 * k, len(all_r))
+        _, nearest = tree.query(all_c, k=k_query)
+        nearest = np.asarray(nearest).reshape(len(all_r), k_query)
         gaps = np.linalg.norm(all_c[nearest] - all_c[:, None], axis=2) - all_r[nearest] - all_r[:, None]
         gaps[nearest == np.arange(len(all_r))[:, None]] = np.inf
         pick = np.argsort(gaps, axis=1, kind="stable")[:, : k - 1]

@@ -219,31 +219,35 @@ def _texture_image(
 
 def _texture_reference(path: Path, notes: list[str]) -> Path | None:
     """The image an OBJ's .mtl (``map_Kd``) or a PLY header (``TextureFile``) names, if any."""
-    suffix = path.suffix.lower()
-    if suffix == ".ply":
-        header = path.read_bytes()[:65536].decode("latin-1").split("end_header")[0]
-        names = _directive_values(header, "comment TextureFile")
-        referee = path
-    elif suffix == ".obj":
-        libraries = _directive_values(path.read_text(errors="replace"), "mtllib")
-        if not libraries:
-            return None
-        referee = path.parent / libraries[0]
-        if not referee.is_file():
-            notes.append(f"material library {libraries[0]} not found; loaded without texture")
-            return None
-        names = _directive_values(referee.read_text(errors="replace"), "map_Kd")
-    else:
-        return None
+    namer, names = _texture_names(path, notes)
     if not names:
         return None
     if len(set(names)) > 1:
-        notes.append(f"{referee.name} names {len(set(names))} textures; kept only {names[0]}")
-    image_path = referee.parent / names[0]
+        notes.append(f"{namer.name} names {len(set(names))} textures; kept only {names[0]}")
+    image_path = namer.parent / names[0]
     if not image_path.is_file():
-        notes.append(f"texture {names[0]} named by {referee.name} not found; loaded without it")
+        notes.append(f"texture {names[0]} named by {namer.name} not found; loaded without it")
         return None
     return image_path
+
+
+def _texture_names(path: Path, notes: list[str]) -> tuple[Path, list[str]]:
+    """The file that names textures (the PLY itself, or the OBJ's .mtl) and the names in it."""
+    suffix = path.suffix.lower()
+    if suffix == ".ply":
+        with path.open("rb") as file:
+            header = file.read(65536).decode("latin-1").split("end_header")[0]
+        return path, _directive_values(header, "comment TextureFile")
+    if suffix != ".obj":
+        return path, []
+    libraries = _directive_values(path.read_text(errors="replace"), "mtllib")
+    if not libraries:
+        return path, []
+    library = path.parent / libraries[0]
+    if not library.is_file():
+        notes.append(f"material library {libraries[0]} not found; loaded without texture")
+        return library, []
+    return library, _directive_values(library.read_text(errors="replace"), "map_Kd")
 
 
 def _directive_values(text: str, keyword: str) -> list[str]:

@@ -79,13 +79,13 @@ def validate_surface(
     Returns:
         The welded, closed, outward-oriented surface with its corner map and notes.
     """
-    vertices = checked_vertices(vertices, source=source)
-    faces = checked_faces(faces, vertex_count=vertices.shape[0], source=source)
+    vertices = _checked_vertices(vertices, source=source)
+    faces = _checked_faces(faces, vertex_count=vertices.shape[0], source=source)
     corners = np.arange(faces.size, dtype=np.int64).reshape(-1, 3)
     notes: list[str] = []
     vertices, faces = _welded(vertices, faces, notes)
     faces, corners = _without_degenerate(vertices, faces, corners, source, repair, notes)
-    vertices, faces = weld_vertices(vertices, faces)
+    vertices, faces = weld_vertices(vertices, faces)  # drops vertices of removed faces only
     _require_manifold_edges(vertices, faces, source)
     faces, corners = _consistently_wound(vertices, faces, corners, source, notes)
     faces, corners = _closed(vertices, faces, corners, source, repair, notes)
@@ -96,11 +96,11 @@ def validate_surface(
     if shell_count > 1:
         notes.append(f"{shell_count} shells (disconnected closed surfaces), built one by one")
     return CheckedSurface(
-        np.ascontiguousarray(vertices), np.ascontiguousarray(faces), corners, tuple(notes)
+        *(np.ascontiguousarray(array) for array in (vertices, faces, corners)), tuple(notes)
     )
 
 
-def checked_vertices(vertices: np.ndarray, *, source: str) -> np.ndarray:
+def _checked_vertices(vertices: np.ndarray, *, source: str) -> np.ndarray:
     """(N, 3) float64 copy of ``vertices``; MeshError unless real, finite and not absurdly large."""
     array = np.asarray(vertices)
     if array.dtype.kind not in "fiu" or array.ndim != 2 or array.shape[1] != 3:
@@ -119,7 +119,7 @@ def checked_vertices(vertices: np.ndarray, *, source: str) -> np.ndarray:
     return array
 
 
-def checked_faces(faces: np.ndarray, *, vertex_count: int, source: str) -> np.ndarray:
+def _checked_faces(faces: np.ndarray, *, vertex_count: int, source: str) -> np.ndarray:
     """(F, 3) int64 copy of ``faces``; MeshError unless non-empty and every index in range."""
     array = np.asarray(faces)
     if array.dtype.kind not in "iu" or array.ndim != 2 or array.shape[1] != 3:
@@ -215,7 +215,9 @@ def shell_volumes(vertices: np.ndarray, faces: np.ndarray, shells: np.ndarray) -
     return np.bincount(shells, weights=signed, minlength=count)
 
 
-def _welded(vertices: np.ndarray, faces: np.ndarray, notes: list[str]) -> tuple:
+def _welded(
+    vertices: np.ndarray, faces: np.ndarray, notes: list[str]
+) -> tuple[np.ndarray, np.ndarray]:
     used = np.unique(faces).size
     unused = vertices.shape[0] - used
     welded, faces = weld_vertices(vertices, faces)
@@ -226,7 +228,14 @@ def _welded(vertices: np.ndarray, faces: np.ndarray, notes: list[str]) -> tuple:
     return welded, faces
 
 
-def _without_degenerate(vertices, faces, corners, source, repair, notes) -> tuple:
+def _without_degenerate(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    corners: np.ndarray,
+    source: str,
+    repair: bool,
+    notes: list[str],
+) -> tuple[np.ndarray, np.ndarray]:
     bad = degenerate_faces(vertices, faces)
     if not bad.any():
         return faces, corners
@@ -262,7 +271,9 @@ def _require_manifold_edges(vertices: np.ndarray, faces: np.ndarray, source: str
         )
 
 
-def _consistently_wound(vertices, faces, corners, source, notes) -> tuple:
+def _consistently_wound(
+    vertices: np.ndarray, faces: np.ndarray, corners: np.ndarray, source: str, notes: list[str]
+) -> tuple[np.ndarray, np.ndarray]:
     """Flip faces so neighbours traverse each shared edge in opposite directions.
 
     The orientation double cover has nodes f (face kept) and f + F (face flipped); a shared
@@ -296,7 +307,14 @@ def _consistently_wound(vertices, faces, corners, source, notes) -> tuple:
     return _flipped(faces, corners, flip)
 
 
-def _closed(vertices, faces, corners, source, repair, notes) -> tuple:
+def _closed(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    corners: np.ndarray,
+    source: str,
+    repair: bool,
+    notes: list[str],
+) -> tuple[np.ndarray, np.ndarray]:
     """Fill the holes (with ``repair``) or raise; boundary edges are those in one face."""
     edge_of, counts = _edge_ids(faces)
     border = np.flatnonzero(counts[edge_of] == 1)
@@ -319,12 +337,12 @@ def _closed(vertices, faces, corners, source, repair, notes) -> tuple:
         f"filled {_counted(len(loops), 'hole')} (boundary loops of {sizes} edges) with "
         f"{_counted(patch.shape[0], 'triangle')}"
     )
-    faces, corners = np.concatenate([faces, patch]), np.concatenate([corners, corner_at[patch]])
-    _require_manifold_edges(vertices, faces, source)
-    return faces, corners
+    return np.concatenate([faces, patch]), np.concatenate([corners, corner_at[patch]])
 
 
-def _boundary_loops(vertices, faces, border, source) -> list[np.ndarray]:
+def _boundary_loops(
+    vertices: np.ndarray, faces: np.ndarray, border: np.ndarray, source: str
+) -> list[np.ndarray]:
     """Boundary loops as vertex rings, ordered so that a fan over a ring continues the winding.
 
     A patch must traverse every boundary edge opposite to its face, so a ring follows the
@@ -350,7 +368,9 @@ def _boundary_loops(vertices, faces, border, source) -> list[np.ndarray]:
     return loops
 
 
-def _hole_patch(vertices, faces, ring, source) -> np.ndarray:
+def _hole_patch(
+    vertices: np.ndarray, faces: np.ndarray, ring: np.ndarray, source: str
+) -> np.ndarray:
     """(n - 2, 3) int64 fan triangles closing one boundary ring of n vertices, or MeshError."""
     where = _position(vertices[ring].mean(axis=0))
     too_large = MeshError(
@@ -414,7 +434,14 @@ def _require_manifold_vertices(vertices: np.ndarray, faces: np.ndarray, source: 
         )
 
 
-def _outward(vertices, faces, corners, shells, source, notes) -> tuple:
+def _outward(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    corners: np.ndarray,
+    shells: np.ndarray,
+    source: str,
+    notes: list[str],
+) -> tuple[np.ndarray, np.ndarray]:
     """Reverse inside-out shells; MeshError for a shell that encloses no volume."""
     unit = _normalized(vertices)
     volumes = shell_volumes(unit, faces, shells)
@@ -437,7 +464,9 @@ def _outward(vertices, faces, corners, shells, source, notes) -> tuple:
     return _flipped(faces, corners, inverted)
 
 
-def _flipped(faces: np.ndarray, corners: np.ndarray, mask: np.ndarray) -> tuple:
+def _flipped(
+    faces: np.ndarray, corners: np.ndarray, mask: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Faces and corners with the rows in ``mask`` reversed (corners 1 and 2 swapped)."""
     faces, corners = faces.copy(), corners.copy()
     faces[mask] = faces[mask][:, [0, 2, 1]]

@@ -193,12 +193,14 @@ def test_inverted_obj_flips_corner_uvs_with_its_faces(tmp_path):
         assert np.array_equal(face_uvs, [original[v] for v in face])
 
 
-def test_ply_vertex_uvs_become_corner_uvs(tmp_path):
+def test_ply_vertex_uvs_become_corner_uvs_and_its_texture_file_is_loaded(tmp_path):
+    Image.fromarray(np.full((2, 3, 4), 7, dtype=np.uint8)).save(tmp_path / "skin.png")
     uvs = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [0.5, 0.5]])
     rows = [f"{x} {y} {z} {s} {t}" for (x, y, z), (s, t) in zip(TETRA_VERTICES, uvs, strict=True)]
     header = [
         "ply",
         "format ascii 1.0",
+        "comment TextureFile skin.png",
         "element vertex 4",
         *[f"property double {name}" for name in "xyzst"],
         "element face 4",
@@ -211,6 +213,17 @@ def test_ply_vertex_uvs_become_corner_uvs(tmp_path):
     mesh = load_surface_mesh(path)
     assert np.array_equal(mesh.corner_uvs, uvs[mesh.faces])
     assert mesh.volume() == pytest.approx(1 / 6)
+    assert mesh.texture.shape == (2, 3, 4) and mesh.notes[-1] == "texture from skin.png"
+
+
+def test_obj_whose_mtl_names_a_missing_image_says_so(tmp_path):
+    (tmp_path / "t.mtl").write_text("newmtl skin\nmap_Kd -s 1 1 1 gone.png\n")
+    uvs = np.zeros((4, 3, 2))
+    header = "mtllib t.mtl\nusemtl skin"
+    path = write_obj(tmp_path / "t.obj", TETRA_VERTICES, TETRA_FACES, corner_uvs=uvs, header=header)
+    mesh = load_surface_mesh(path)
+    assert mesh.texture is None
+    assert mesh.notes[-1] == "texture gone.png named by t.mtl not found; loaded without it"
 
 
 @pytest.mark.parametrize(
