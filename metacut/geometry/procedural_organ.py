@@ -34,38 +34,41 @@ from metacut.geometry.procedural_texture import procedural_tissue_texture
 # Nominal shape, metres. Footprint lobes: (centre x, centre z, radius x, radius z, angle rad).
 _LOBES = np.array(
     [
-        [0.038, 0.002, 0.058, 0.062, 0.0],  # right lobe
-        [-0.040, 0.018, 0.052, 0.034, -0.30],  # left lobe, tip turned cranially
+        [0.036, 0.000, 0.046, 0.060, 0.0],  # right lobe
+        [-0.005, 0.018, 0.035, 0.038, 0.0],  # medial part (caudate, quadrate region)
+        [-0.042, 0.016, 0.044, 0.030, -0.30],  # left lobe, tip turned cranially
     ]
 )
-_LOBE_BLEND = 0.035  # smooth-min width between the lobes' outlines, m
-_NOTCH = np.array([-0.010, -0.043, 0.012])  # umbilical notch on the caudal border: x, z, radius
+_LOBE_BLEND = 0.030  # smooth-min width between the lobes' outlines, m
+_NOTCH = np.array([-0.012, -0.028, 0.011])  # umbilical notch on the caudal border: x, z, radius
 _NOTCH_BLEND = 0.008
 # Mid-surface: a dome, apex (x, z, y), curvature radii (x, z), m.
 _DOME = np.array([0.010, 0.010, 0.0, 0.22, 0.16])
 # Gaussian bumps (centre x, centre z, sigma x, sigma z, amplitude), m.
 _TOP_BUMPS = np.array(
     [
-        [0.040, 0.010, 0.050, 0.055, 0.028],  # right lobe dome
-        [-0.040, 0.020, 0.035, 0.028, 0.007],  # left lobe
+        [0.035, 0.008, 0.060, 0.065, 0.034],  # right lobe dome
+        [-0.040, 0.018, 0.035, 0.028, 0.006],  # left lobe
     ]
 )
 _BOTTOM_BUMPS = np.array(
     [
-        [0.040, 0.010, 0.045, 0.050, 0.020],  # right lobe
-        [-0.040, 0.020, 0.035, 0.028, 0.004],  # left lobe
-        [0.005, 0.030, 0.016, 0.014, 0.010],  # caudate lobe, posterior-cranial
-        [0.050, -0.028, 0.014, 0.012, -0.008],  # gallbladder fossa on the right lobe
+        [0.035, 0.008, 0.055, 0.060, 0.026],  # right lobe
+        [-0.040, 0.018, 0.035, 0.028, 0.004],  # left lobe
+        [0.002, 0.030, 0.016, 0.014, 0.010],  # caudate lobe, posterior-cranial
+        [0.048, -0.028, 0.014, 0.012, -0.008],  # gallbladder fossa on the right lobe
     ]
 )
 _EDGE_BASE = 0.0065  # rim bead radius where no bump lifts it: minimum half-thickness, m
 _EDGE_BUMPS = np.array(
     [
-        [0.075, 0.015, 0.030, 0.060, 0.016],  # rounded lateral wall of the right lobe
-        [0.030, 0.060, 0.045, 0.020, 0.010],  # rounded cranial border (under the diaphragm)
+        [0.075, 0.010, 0.030, 0.060, 0.012],  # rounded lateral wall of the right lobe
+        [0.020, 0.060, 0.045, 0.020, 0.010],  # rounded cranial border (under the diaphragm)
     ]
 )
-_RISE = 0.018  # depth over which the interior thickness rises from the rim value, m
+_WEDGE_START = 1.0  # slab half-thickness at the outline, fraction of h_edge
+_RISE = 0.028  # depth at which the slab reaches its full thickness, m
+_FILLET = 0.006  # smooth-min width rounding the slab into the rim tube, m
 
 _GRID_SPACING = 1.6e-3  # marching-cubes voxel, m
 _OUTLINE_SPACING = 2.5e-4  # 2D sampling of the footprint outline, m
@@ -205,9 +208,9 @@ class _SurfaceMaps:
 
     outline_distance: np.ndarray  # signed distance to the outline (negative inside Omega)
     mid: np.ndarray  # mid-surface height y
-    h_top: np.ndarray  # half-thickness above the mid-surface (h_edge on and outside the outline)
-    h_bottom: np.ndarray  # half-thickness below it
-    h_edge: np.ndarray  # rim bead radius
+    h_top: np.ndarray  # slab half-thickness above the mid-surface
+    h_bottom: np.ndarray  # slab half-thickness below it
+    h_edge: np.ndarray  # rim tube radius
 
 
 def _surface_maps(
@@ -221,23 +224,26 @@ def _surface_maps(
     ax, az, ay, rx, rz = shape.dome
     mid = ay - 0.5 * ((x - ax) ** 2 / rx + (z - az) ** 2 / rz)
     h_edge = _EDGE_BASE + _gauss_sum(shape.edge_bumps, x, z)
-    # Rise from the rim value with zero slope at the outline (so the bead joins smoothly).
-    rise = 1.0 - np.exp(-((np.maximum(-footprint, 0.0) / _RISE) ** 2))
-    h_top = h_edge + rise * _gauss_sum(shape.top_bumps, x, z)
-    h_bottom = h_edge + rise * _gauss_sum(shape.bottom_bumps, x, z)
+    # Wedge profile: from _WEDGE_START * h_edge at the outline, rising with a finite slope and
+    # levelling off (ease-out cubic, C2) at depth _RISE; deeper, the footprint field's
+    # centre singularities cannot show.
+    t = np.clip(-footprint / _RISE, 0.0, 1.0)
+    rise = 1.0 - (1.0 - t) ** 3
+    h_top = _WEDGE_START * h_edge + rise * _gauss_sum(shape.top_bumps, x, z)
+    h_bottom = _WEDGE_START * h_edge + rise * _gauss_sum(shape.bottom_bumps, x, z)
     return _SurfaceMaps(outline_distance, mid, h_top, h_bottom, h_edge)
 
 
 def _liver_field(maps: _SurfaceMaps, y: np.ndarray) -> np.ndarray:
     """Implicit field (negative inside), ~m, at heights ``y`` over the maps' footprint points.
 
-    Inside the outline the organ spans mid - h_bottom <= y <= mid + h_top; outside it, the bead
-    is the set within h_edge of the outline's lift onto the mid-surface.
+    The smooth union of a tube of radius h_edge around the outline lifted onto the mid-surface
+    (the rounded rim) and the slab mid - h_bottom <= y <= mid + h_top cut at the outline.
     """
     above = y - maps.mid
-    slab = np.maximum(above - maps.h_top, -above - maps.h_bottom)
-    bead = np.hypot(maps.outline_distance, above) - maps.h_edge
-    return np.where(maps.outline_distance > 0.0, bead, slab)
+    tube = np.hypot(maps.outline_distance, above) - maps.h_edge
+    slab = np.maximum(np.maximum(above - maps.h_top, -above - maps.h_bottom), maps.outline_distance)
+    return _smooth_min(tube, slab, _FILLET)
 
 
 def _marching_surface(shape: _LiverShape, outline: cKDTree) -> tuple[np.ndarray, np.ndarray]:

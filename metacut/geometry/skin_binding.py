@@ -3,7 +3,7 @@
 Weights follow Pan et al. 2015 eq. 13: ``f(d, r) = exp(-(d - r)^2 / r^2)`` with ``d = |v - c|``,
 largest for a vertex on the sphere's surface. A vertex binds to its ``max_spheres`` best spheres
 among those it can *see* through the organ: the segment from the vertex to the sphere centre must
-stay inside (checked by winding number at points along it), so a vertex never binds across a
+stay inside (no surface triangle crosses it; ray casting), so a vertex never binds across a
 fold or a thin gap. Weights are normalised (partition of unity).
 """
 
@@ -23,7 +23,6 @@ def bind_skin(
     *,
     max_spheres: int = 4,
     candidates: int = 12,
-    visibility_samples: int = 6,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Skin binding of each surface vertex.
 
@@ -34,7 +33,6 @@ def bind_skin(
         query: inside queries of the organ surface.
         max_spheres: K, spheres per vertex.
         candidates: spheres considered per vertex (nearest by surface gap ``d - r``).
-        visibility_samples: points tested along each vertex–centre segment.
 
     Returns:
         indices (V, K) int64 and weights (V, K) float64; each row of weights sums to 1, unused
@@ -48,7 +46,7 @@ def bind_skin(
     pick = np.argsort(gap, axis=1, kind="stable")[:, : min(candidates, k_near)]
     cand = np.take_along_axis(near, pick, axis=1)
     gap = np.take_along_axis(gap, pick, axis=1)
-    visible = _visible(vertices, centers, cand, gap, query, visibility_samples)
+    visible = _visible(vertices, centers, cand, gap, query)
     score = np.exp(-((gap / radii[cand]) ** 2))
     score = np.where(visible, score, -1.0)
     order = np.argsort(-score, axis=1, kind="stable")[:, :max_spheres]
@@ -69,15 +67,17 @@ def _visible(
     cand: np.ndarray,
     gap: np.ndarray,
     query: SurfaceQuery,
-    samples: int,
 ) -> np.ndarray:
-    """(V, C) bool: the segment vertex → centre stays inside the organ (or the vertex is in the ball)."""
-    t = np.linspace(0.1, 0.95, samples)
-    start = vertices[:, None, None, :]
-    end = centers[cand][:, :, None, :]
-    points = start + t[None, None, :, None] * (end - start)
-    inside = query.inside(points.reshape(-1, 3)).reshape(cand.shape + (samples,))
-    return inside.all(axis=2) | (gap < 0.0)
+    """(V, C) bool: the vertex lies in the ball, or the segment vertex → centre crosses no surface
+    triangle (a ray starting a hair, 1e-6 of its length, off the vertex's own faces) and its points
+    at 1/4, 1/2 and 3/4 are inside (which catches rays that slip through along a mesh edge)."""
+    start = vertices[:, None, :] + 1e-6 * (centers[cand] - vertices[:, None, :])
+    end = np.broadcast_to(centers[cand], start.shape)
+    clear = query.segments_clear(start.reshape(-1, 3), end.reshape(-1, 3)).reshape(cand.shape)
+    t = np.array([0.25, 0.5, 0.75])
+    probes = start[:, :, None, :] + t[None, None, :, None] * (end - start)[:, :, None, :]
+    inside = query.contains(probes.reshape(-1, 3)).reshape(cand.shape + (3,)).all(axis=2)
+    return (clear & inside) | (gap < 0.0)
 
 
 def blend_skin(

@@ -3,8 +3,9 @@
 Link rule (Pan eq. 5 with a connectivity guarantee, algorithms.md Sect. 1.6):
 1. candidate pairs are the overlapping pairs (``|c_i - c_j| < r_i + r_j``) plus, so that no sphere is
    isolated, each sphere's few nearest spheres by surface gap; only pairs within one shell;
-2. a maximum spanning forest on overlap depth ``r_i + r_j - |c_i - c_j|`` (Kruskal, strongest first)
-   makes every shell one connected component;
+2. a maximum spanning forest on overlap depth ``r_i + r_j - |c_i - c_j|`` (Kruskal, strongest first,
+   first among pairs whose ends are under the cap, then any pair still needed) makes every shell one
+   connected component;
 3. each sphere is then filled up to ``max_links`` with its strongest remaining overlaps, a pair being
    added only while both ends are under the cap.
 """
@@ -62,19 +63,26 @@ def _find(parent, a):
 
 @njit(cache=True)
 def _capped_links(pairs, depth, order, sphere_count, max_links):
-    """Kruskal spanning forest over ``order`` (strongest first), then fill up to the cap with
-    overlapping pairs (``depth > 0``)."""
+    """Degree-capped spanning forest, then fill-up; pairs visited in ``order`` (strongest first).
+
+    Pass 1: Kruskal over pairs whose ends are both under the cap. Pass 2: Kruskal over the rest,
+    to join what pass 1 left apart (only here may a sphere exceed the cap). Pass 3: add overlapping
+    pairs (``depth > 0``) while both ends are under the cap.
+    """
     parent = np.arange(sphere_count)
     degree = np.zeros(sphere_count, dtype=np.int64)
     chosen = np.zeros(pairs.shape[0], dtype=np.bool_)
-    for e in order:
-        a, b = pairs[e, 0], pairs[e, 1]
-        ra, rb = _find(parent, a), _find(parent, b)
-        if ra != rb:
-            parent[ra] = rb
-            chosen[e] = True
-            degree[a] += 1
-            degree[b] += 1
+    for capped in (True, False):
+        for e in order:
+            a, b = pairs[e, 0], pairs[e, 1]
+            if chosen[e] or (capped and (degree[a] >= max_links or degree[b] >= max_links)):
+                continue
+            ra, rb = _find(parent, a), _find(parent, b)
+            if ra != rb:
+                parent[ra] = rb
+                chosen[e] = True
+                degree[a] += 1
+                degree[b] += 1
     for e in order:
         a, b = pairs[e, 0], pairs[e, 1]
         if not chosen[e] and depth[e] > 0.0 and degree[a] < max_links and degree[b] < max_links:
@@ -93,7 +101,7 @@ def build_links(
         centers: (S, 3) float64, m.
         radii: (S,) float64, m.
         shells: (S,) int64 shell index of each sphere (spheres of different shells never link).
-        max_links: cap on links per sphere (the spanning forest may exceed it at a hub).
+        max_links: cap on links per sphere (exceeded only where connectivity needs it).
 
     Returns:
         (L, 2) int64 pairs with i < j, sorted lexicographically.

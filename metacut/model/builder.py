@@ -148,7 +148,7 @@ def _build(surface: SurfaceMesh, p: BuildParameters, progress: _Progress) -> Org
     with progress.stage("sampling"):
         lower, upper = surface.vertices.min(axis=0), surface.vertices.max(axis=0)
         grid_points = jittered_grid(lower, upper, int(np.clip(400 * p.spheres, 100_000, 600_000)), rng)
-        interior = grid_points[query.inside(grid_points)]
+        interior = grid_points[query.contains(grid_points)]
         if len(interior) < 100:
             raise BuildError(
                 f"{surface.name}: only {len(interior)} of {len(grid_points)} sample points fall inside "

@@ -48,7 +48,7 @@ def packing_quality(
     protrusion = np.where(inside_centers, sphere_radii - distance, sphere_radii + distance)
     margin = max(float(protrusion.max(initial=0.0)), 0.0) + 1e-9
     points = jittered_grid(lower - margin, upper + margin, volume_samples, rng)
-    inside = query.inside(points)
+    inside = query.contains(points)
     cell = max(float(np.median(sphere_radii)), diagonal * 1e-3)
     _, covered_idx = PointGrid(points, cell).cover(sphere_centers, sphere_radii)
     in_union = np.zeros(len(points), dtype=bool)

@@ -78,7 +78,7 @@ def test_vertices_do_not_bind_across_a_thin_gap():
     query = SurfaceQuery(np.asarray(u_shape.vertices), np.asarray(u_shape.faces, dtype=np.int64))
     centers = np.array([[-0.012, 0.03, 0.0], [0.012, 0.03, 0.0], [-0.012, -0.03, 0.0], [0.012, -0.03, 0.0]])
     radii = np.full(4, 0.0095)
-    vertex = np.array([[-0.002, 0.03, 0.0]])  # on the left prong's inner face
+    vertex = np.array([[-0.00255, 0.0303, 0.0007]])  # on the left prong's inner face (x = -2.5 mm)
     idx, w = bind_skin(vertex, centers, radii, query, max_spheres=4)
     bound = set(idx[0][w[0] > 0].tolist())
     assert 0 in bound

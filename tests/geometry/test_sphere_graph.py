@@ -46,7 +46,7 @@ def test_dense_cluster_respects_the_cap_and_prefers_deep_overlaps():
     radii = np.full(200, 0.3)  # every sphere overlaps dozens of others
     links = build_links(centers, radii, np.zeros(200, dtype=np.int64), max_links=9)
     degree = np.bincount(links.ravel(), minlength=200)
-    assert degree.max() <= 10  # the spanning forest may exceed the cap by one at a hub
+    assert degree.max() <= 9
     assert degree.min() >= 1
     assert component_count(links, 200) == 1
     mean_linked = np.linalg.norm(centers[links[:, 0]] - centers[links[:, 1]], axis=1).mean()

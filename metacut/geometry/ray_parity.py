@@ -1,0 +1,95 @@
+"""Inside test for many points by ray-crossing parity (numba), for closed manifold surfaces.
+
+A vertical ray (+z) from each point crosses a closed surface an odd number of times iff the point
+is inside. Triangles are bucketed on an xy grid by their bounding boxes, so a point tests only the
+few triangles above or below it. For random sample points a ray through an edge or vertex has
+probability zero; for the sample sets metacut draws (jittered grids, seeded) this matches the
+winding-number test everywhere except inside self-intersecting folds.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+
+class RayParity:
+    """Parity inside test against one closed triangle surface.
+
+    Args:
+        vertices: (V, 3) float64, m.
+        faces: (F, 3) int64.
+    """
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray) -> None:
+        self.vertices = np.ascontiguousarray(vertices, dtype=np.float64)
+        self.faces = np.ascontiguousarray(faces, dtype=np.int64)
+        tri = self.vertices[self.faces]
+        self.lower = tri[:, :, :2].min(axis=(0, 1))
+        extent = np.maximum(tri[:, :, :2].max(axis=(0, 1)) - self.lower, 1e-300)
+        cells = max(int(np.sqrt(len(faces))), 1)
+        self.cell_size = float(max(extent) / cells)
+        self.shape = np.maximum(np.ceil(extent / self.cell_size).astype(np.int64), 1)
+        self.cell_start, self.cell_faces = _bucket_triangles(tri, self.lower, self.cell_size, self.shape)
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        """(N,) bool: inside the surface (odd number of crossings of the +z ray)."""
+        points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        return _parity(self.vertices, self.faces, self.cell_start, self.cell_faces, self.lower,
+                       self.cell_size, self.shape, points)
+
+
+@njit(cache=True)
+def _bucket_triangles(tri, lower, cell_size, shape):
+    """CSR from xy grid cell to the triangles whose xy bounding box overlaps it."""
+    n_cells = shape[0] * shape[1]
+    counts = np.zeros(n_cells + 1, dtype=np.int64)
+    for pass_index in range(2):
+        if pass_index == 1:
+            for c in range(1, n_cells + 1):
+                counts[c] += counts[c - 1]
+            faces_out = np.empty(counts[n_cells], dtype=np.int64)
+            fill = counts[:-1].copy()
+        for f in range(tri.shape[0]):
+            i0 = min(int((tri[f, :, 0].min() - lower[0]) / cell_size), shape[0] - 1)
+            i1 = min(int((tri[f, :, 0].max() - lower[0]) / cell_size), shape[0] - 1)
+            j0 = min(int((tri[f, :, 1].min() - lower[1]) / cell_size), shape[1] - 1)
+            j1 = min(int((tri[f, :, 1].max() - lower[1]) / cell_size), shape[1] - 1)
+            for i in range(i0, i1 + 1):
+                for j in range(j0, j1 + 1):
+                    c = i * shape[1] + j
+                    if pass_index == 0:
+                        counts[c + 1] += 1
+                    else:
+                        faces_out[fill[c]] = f
+                        fill[c] += 1
+    return counts, faces_out
+
+
+@njit(cache=True, parallel=True)
+def _parity(vertices, faces, cell_start, cell_faces, lower, cell_size, shape, points):
+    out = np.zeros(points.shape[0], dtype=np.bool_)
+    for a in prange(points.shape[0]):
+        px, py, pz = points[a, 0], points[a, 1], points[a, 2]
+        i = int((px - lower[0]) / cell_size)
+        j = int((py - lower[1]) / cell_size)
+        if i < 0 or j < 0 or i >= shape[0] or j >= shape[1]:
+            continue
+        c = i * shape[1] + j
+        crossings = 0
+        for s in range(cell_start[c], cell_start[c + 1]):
+            f = cell_faces[s]
+            a0, a1, a2 = faces[f, 0], faces[f, 1], faces[f, 2]
+            x0, y0 = vertices[a0, 0] - px, vertices[a0, 1] - py
+            x1, y1 = vertices[a1, 0] - px, vertices[a1, 1] - py
+            x2, y2 = vertices[a2, 0] - px, vertices[a2, 1] - py
+            w0 = x1 * y2 - x2 * y1
+            w1 = x2 * y0 - x0 * y2
+            w2 = x0 * y1 - x1 * y0
+            if (w0 > 0.0 and w1 > 0.0 and w2 > 0.0) or (w0 < 0.0 and w1 < 0.0 and w2 < 0.0):
+                total = w0 + w1 + w2
+                z = (w0 * vertices[a0, 2] + w1 * vertices[a1, 2] + w2 * vertices[a2, 2]) / total
+                if z > pz:
+                    crossings += 1
+        out[a] = crossings % 2 == 1
+    return out
