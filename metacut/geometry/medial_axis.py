@@ -72,12 +72,13 @@ def medial_candidates(
         lower, upper = query.vertices.min(axis=0), query.vertices.max(axis=0)
         in_box = np.all((centers > lower) & (centers < upper), axis=1)
         centers, voronoi_radii = centers[in_box], voronoi_radii[in_box]
+        maybe = query.contains(centers) & (voronoi_radii >= min_radius)
+        # The Voronoi radius bounds D(c) from above; thin on it first, so the winding-number test
+        # and the exact (for points far from the surface, slow) distance query run on one centre
+        # per cell only.
+        centers, voronoi_radii = thin_candidates(centers[maybe], voronoi_radii[maybe], min_radius=min_radius)
         inside = query.inside(centers)
         centers, voronoi_radii = centers[inside], voronoi_radii[inside]
-        # The Voronoi radius bounds D(c) from above; thin on it first, so the exact (and, for
-        # points far from the surface, slow) distance query runs on one centre per cell only.
-        big = voronoi_radii >= min_radius
-        centers, voronoi_radii = thin_candidates(centers[big], voronoi_radii[big], min_radius=min_radius)
         distance, _, closest = query.closest(centers)
         if round_index == refine_rounds:
             break

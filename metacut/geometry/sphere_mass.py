@@ -21,7 +21,10 @@ def power_cell_owner(points, centers, radii):
         best = np.inf
         best_b = 0
         for b in range(centers.shape[0]):
-            d2 = ((points[a] - centers[b]) ** 2).sum() - radii[b] * radii[b]
+            dx = points[a, 0] - centers[b, 0]
+            dy = points[a, 1] - centers[b, 1]
+            dz = points[a, 2] - centers[b, 2]
+            d2 = dx * dx + dy * dy + dz * dz - radii[b] * radii[b]
             if d2 < best:
                 best = d2
                 best_b = b

@@ -138,7 +138,10 @@ def _keep_outside(centers, radii):
         inside = False
         for m in range(n):
             b = kept[m]
-            d2 = ((centers[a] - centers[b]) ** 2).sum()
+            dx = centers[a, 0] - centers[b, 0]
+            dy = centers[a, 1] - centers[b, 1]
+            dz = centers[a, 2] - centers[b, 2]
+            d2 = dx * dx + dy * dy + dz * dz
             if d2 < radii[b] ** 2:
                 inside = True
                 break
@@ -269,10 +272,16 @@ def _attraction_directions(centers, uncovered, offsets, indices):
     for b in range(centers.shape[0]):
         f = np.zeros(3)
         for s in range(offsets[b], offsets[b + 1]):
-            d = uncovered[indices[s]] - centers[b]
-            n = np.sqrt((d * d).sum())
+            p = indices[s]
+            dx = uncovered[p, 0] - centers[b, 0]
+            dy = uncovered[p, 1] - centers[b, 1]
+            dz = uncovered[p, 2] - centers[b, 2]
+            n = np.sqrt(dx * dx + dy * dy + dz * dz)
             if n > 0.0:
-                f += d / (n * n * n)
+                w = 1.0 / (n * n * n)
+                f[0] += dx * w
+                f[1] += dy * w
+                f[2] += dz * w
         n = np.sqrt((f * f).sum())
         if n > 0.0:
             out[b] = f / n

@@ -147,7 +147,9 @@ def _build(surface: SurfaceMesh, p: BuildParameters, progress: _Progress) -> Org
 
     with progress.stage("sampling"):
         lower, upper = surface.vertices.min(axis=0), surface.vertices.max(axis=0)
-        grid_points = jittered_grid(lower, upper, int(np.clip(400 * p.spheres, 100_000, 600_000)), rng)
+        box_fraction = volume / float(np.prod(upper - lower))
+        interior_target = int(np.clip(120 * p.spheres, 30_000, 150_000))
+        grid_points = jittered_grid(lower, upper, int(interior_target / box_fraction), rng)
         interior = grid_points[query.contains(grid_points)]
         if len(interior) < 100:
             raise BuildError(
