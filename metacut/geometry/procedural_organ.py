@@ -66,9 +66,7 @@ _EDGE_BUMPS = np.array(
         [0.020, 0.060, 0.045, 0.020, 0.010],  # rounded cranial border (under the diaphragm)
     ]
 )
-_WEDGE_START = 1.0  # slab half-thickness at the outline, fraction of h_edge
 _RISE = 0.028  # depth at which the slab reaches its full thickness, m
-_FILLET = 0.006  # smooth-min width rounding the slab into the rim tube, m
 
 _GRID_SPACING = 1.6e-3  # marching-cubes voxel, m
 _OUTLINE_SPACING = 2.5e-4  # 2D sampling of the footprint outline, m
@@ -208,15 +206,23 @@ class _SurfaceMaps:
 
     outline_distance: np.ndarray  # signed distance to the outline (negative inside Omega)
     mid: np.ndarray  # mid-surface height y
+    h_edge: np.ndarray  # radius of the rim tube around the outline
     h_top: np.ndarray  # slab half-thickness above the mid-surface
     h_bottom: np.ndarray  # slab half-thickness below it
-    h_edge: np.ndarray  # rim tube radius
+    wall_top: np.ndarray  # outline distance where the slab's top meets the tube tangentially
+    wall_bottom: np.ndarray  # the same for its bottom
 
 
 def _surface_maps(
     shape: _LiverShape, outline: cKDTree, x: np.ndarray, z: np.ndarray
 ) -> _SurfaceMaps:
-    """Evaluate the 2D maps at points (x, z) (broadcastable arrays, m)."""
+    """Evaluate the 2D maps at points (x, z) (broadcastable arrays, m).
+
+    Each face of the slab rises from the rim with an ease-out cubic in depth (C2, level at depth
+    _RISE; deeper, the footprint field's centre singularities cannot show) and, towards the rim,
+    continues as the straight line of rim slope s = tan(theta) tangent to the tube: it starts at
+    height h_edge / cos(theta) and touches the tube at outline distance h_edge sin(theta).
+    """
     x, z = np.broadcast_arrays(x, z)
     footprint = _footprint_field(shape, x, z)
     distance, _ = outline.query(np.stack([x.ravel(), z.ravel()], axis=1))
@@ -224,26 +230,30 @@ def _surface_maps(
     ax, az, ay, rx, rz = shape.dome
     mid = ay - 0.5 * ((x - ax) ** 2 / rx + (z - az) ** 2 / rz)
     h_edge = _EDGE_BASE + _gauss_sum(shape.edge_bumps, x, z)
-    # Wedge profile: from _WEDGE_START * h_edge at the outline, rising with a finite slope and
-    # levelling off (ease-out cubic, C2) at depth _RISE; deeper, the footprint field's
-    # centre singularities cannot show.
-    t = np.clip(-footprint / _RISE, 0.0, 1.0)
-    rise = 1.0 - (1.0 - t) ** 3
-    h_top = _WEDGE_START * h_edge + rise * _gauss_sum(shape.top_bumps, x, z)
-    h_bottom = _WEDGE_START * h_edge + rise * _gauss_sum(shape.bottom_bumps, x, z)
-    return _SurfaceMaps(outline_distance, mid, h_top, h_bottom, h_edge)
+    t = -footprint / _RISE
+    ease = np.where(t < 0.0, 3.0 * t, 1.0 - (1.0 - np.minimum(t, 1.0)) ** 3)
+    faces = []
+    for bumps in (shape.top_bumps, shape.bottom_bumps):
+        rise = _gauss_sum(bumps, x, z)
+        slope = 3.0 * rise / _RISE
+        secant = np.sqrt(1.0 + slope * slope)
+        faces.append((h_edge * secant + rise * ease, h_edge * slope / secant))
+    (h_top, wall_top), (h_bottom, wall_bottom) = faces
+    return _SurfaceMaps(outline_distance, mid, h_edge, h_top, h_bottom, wall_top, wall_bottom)
 
 
 def _liver_field(maps: _SurfaceMaps, y: np.ndarray) -> np.ndarray:
     """Implicit field (negative inside), ~m, at heights ``y`` over the maps' footprint points.
 
-    The smooth union of a tube of radius h_edge around the outline lifted onto the mid-surface
-    (the rounded rim) and the slab mid - h_bottom <= y <= mid + h_top cut at the outline.
+    The union of a tube of radius h_edge around the outline lifted onto the mid-surface (the
+    rounded rim) and the slab mid - h_bottom <= y <= mid + h_top, each face of which is cut
+    where it touches the tube; the two meet tangentially, so the surface is smooth (G1).
     """
     above = y - maps.mid
     tube = np.hypot(maps.outline_distance, above) - maps.h_edge
-    slab = np.maximum(np.maximum(above - maps.h_top, -above - maps.h_bottom), maps.outline_distance)
-    return _smooth_min(tube, slab, _FILLET)
+    top = np.maximum(above - maps.h_top, maps.outline_distance - maps.wall_top)
+    bottom = np.maximum(-above - maps.h_bottom, maps.outline_distance - maps.wall_bottom)
+    return np.minimum(tube, np.where(above >= 0.0, top, bottom))
 
 
 def _marching_surface(shape: _LiverShape, outline: cKDTree) -> tuple[np.ndarray, np.ndarray]:

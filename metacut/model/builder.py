@@ -28,7 +28,7 @@ from metacut.errors import BuildError
 from metacut.geometry import sphere_packing
 from metacut.geometry.ball_kernels import PointGrid
 from metacut.geometry.medial_axis import medial_candidates
-from metacut.geometry.sampling import jittered_grid
+from metacut.geometry.sampling import jittered_grid, sample_surface
 from metacut.geometry.skin_binding import bind_skin
 from metacut.geometry.sphere_graph import adjacency_csr, build_links, laplacian_rest
 from metacut.geometry.sphere_mass import sphere_masses
@@ -37,6 +37,9 @@ from metacut.io.surface_mesh import SurfaceMesh
 from metacut.io.validate import shell_ids
 from metacut.model.organ import Organ
 from metacut.model.quality import packing_quality
+
+BOUNDARY_SHARE = 4
+"""One boundary point (a surface sample 0.5 r_min inside) per this many interior points."""
 
 STAGES = (
     "sampling",
@@ -156,7 +159,8 @@ def _build(surface: SurfaceMesh, p: BuildParameters, progress: _Progress) -> Org
                 f"{surface.name}: only {len(interior)} of {len(grid_points)} sample points fall inside "
                 "the surface; is it closed and oriented outward?"
             )
-        grid = PointGrid(interior, 0.5 * r_eq)
+        boundary = _boundary_points(surface, query, len(interior) // BOUNDARY_SHARE, 0.5 * r_min, rng)
+        grid = PointGrid(np.vstack([interior, boundary]), 0.5 * r_eq)
     with progress.stage("medial spheres"):
         cand_c, cand_r = medial_candidates(
             query,
@@ -173,7 +177,7 @@ def _build(surface: SurfaceMesh, p: BuildParameters, progress: _Progress) -> Org
         cand_r = cand_r + delta
     with progress.stage("selection"):
         offsets, indices = grid.cover(cand_c, cand_r)
-        chosen = sphere_packing.select_cover(offsets, indices, np.zeros(len(interior), bool), p.spheres)
+        chosen = sphere_packing.select_cover(offsets, indices, np.zeros(len(grid.points), bool), p.spheres)
         centers, radii = cand_c[chosen], cand_r[chosen]
     with progress.stage("radius fit"):
         radii = np.minimum(radii, sphere_packing.fit_radii(centers, query) + delta)
@@ -225,6 +229,23 @@ def _build(surface: SurfaceMesh, p: BuildParameters, progress: _Progress) -> Org
         build=build,
         quality=quality,
     )
+
+
+def _boundary_points(
+    surface: SurfaceMesh, query: SurfaceQuery, count: int, depth: float, rng: np.random.Generator
+) -> np.ndarray:
+    """Surface samples moved ``depth`` inward along their face normal (those still inside).
+
+    Added to the interior points that the cover counts, they make the selection fit the boundary:
+    a thin rim, a corner or an edge is only covered by a sphere that reaches within ``depth`` of
+    the surface there.
+    """
+    points, face = sample_surface(surface.vertices, surface.faces, count, rng)
+    v0, v1, v2 = (surface.vertices[surface.faces[face, k]] for k in range(3))
+    normal = np.cross(v1 - v0, v2 - v0)
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    points = points - depth * normal
+    return points[query.contains(points)]
 
 
 def _canonical_order(centers: np.ndarray, radii: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
