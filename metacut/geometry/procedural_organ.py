@@ -47,14 +47,14 @@ _DOME = np.array([0.010, 0.010, 0.0, 0.22, 0.16])
 # Gaussian bumps (centre x, centre z, sigma x, sigma z, amplitude), m.
 _TOP_BUMPS = np.array(
     [
-        [0.035, 0.008, 0.060, 0.065, 0.034],  # right lobe dome
-        [-0.040, 0.018, 0.035, 0.028, 0.006],  # left lobe
+        [0.032, 0.006, 0.075, 0.080, 0.036],  # right lobe dome
+        [-0.038, 0.018, 0.040, 0.030, 0.008],  # left lobe
     ]
 )
 _BOTTOM_BUMPS = np.array(
     [
-        [0.035, 0.008, 0.055, 0.060, 0.026],  # right lobe
-        [-0.040, 0.018, 0.035, 0.028, 0.004],  # left lobe
+        [0.034, 0.006, 0.070, 0.075, 0.030],  # right lobe
+        [-0.038, 0.018, 0.040, 0.030, 0.005],  # left lobe
         [0.002, 0.030, 0.016, 0.014, 0.010],  # caudate lobe, posterior-cranial
         [0.048, -0.028, 0.014, 0.012, -0.008],  # gallbladder fossa on the right lobe
     ]
@@ -152,14 +152,17 @@ def _smooth_min(a: np.ndarray, b: np.ndarray, width: float) -> np.ndarray:
 
 
 def _ellipse_field(x: np.ndarray, z: np.ndarray, lobe: np.ndarray) -> np.ndarray:
-    """Approximate signed distance to a rotated ellipse, m (negative inside); exact on it."""
+    """Smooth field of a rotated ellipse, m: ~signed distance near it, -radius_x at its centre.
+
+    First-order distance (k^2 - 1) / |grad k^2| with k^2 = |p / r|^2, its gradient norm kept
+    above 1 / radius_x so the field stays smooth at the centre.
+    """
     cx, cz, rx, rz, angle = lobe
     c, s = np.cos(angle), np.sin(angle)
     px = (c * (x - cx) + s * (z - cz)) / rx
     pz = (-s * (x - cx) + c * (z - cz)) / rz
-    k0 = np.sqrt(px * px + pz * pz)
-    k1 = np.sqrt((px / rx) ** 2 + (pz / rz) ** 2)
-    return k0 * (k0 - 1.0) / np.maximum(k1, 1e-12)
+    gradient = 2.0 * np.sqrt((px / rx) ** 2 + (pz / rz) ** 2 + 0.25 / max(rx, rz) ** 2)
+    return (px * px + pz * pz - 1.0) / gradient
 
 
 def _footprint_field(shape: _LiverShape, x: np.ndarray, z: np.ndarray) -> np.ndarray:
@@ -218,10 +221,10 @@ def _surface_maps(
 ) -> _SurfaceMaps:
     """Evaluate the 2D maps at points (x, z) (broadcastable arrays, m).
 
-    Each face of the slab rises from the rim with an ease-out cubic in depth (C2, level at depth
-    _RISE; deeper, the footprint field's centre singularities cannot show) and, towards the rim,
-    continues as the straight line of rim slope s = tan(theta) tangent to the tube: it starts at
-    height h_edge / cos(theta) and touches the tube at outline distance h_edge sin(theta).
+    Each face of the slab runs from height h_edge / cos(theta) at the outline to its full
+    half-thickness h_edge + bumps at depth _RISE (ease-out cubic in depth, C2); outwards it
+    continues straight with slope tan(theta), chosen so that this line touches the rim tube, at
+    outline distance h_edge sin(theta).
     """
     x, z = np.broadcast_arrays(x, z)
     footprint = _footprint_field(shape, x, z)
@@ -234,10 +237,13 @@ def _surface_maps(
     ease = np.where(t < 0.0, 3.0 * t, 1.0 - (1.0 - np.minimum(t, 1.0)) ** 3)
     faces = []
     for bumps in (shape.top_bumps, shape.bottom_bumps):
-        rise = _gauss_sum(bumps, x, z)
-        slope = 3.0 * rise / _RISE
-        secant = np.sqrt(1.0 + slope * slope)
-        faces.append((h_edge * secant + rise * ease, h_edge * slope / secant))
+        full = h_edge + _gauss_sum(bumps, x, z)
+        # Rim slope angle theta of the face h0 + (full - h0) * ease with h0 = h_edge / cos(theta):
+        # solves tan(theta) = 3 (full - h_edge / cos(theta)) / _RISE.
+        a, b = 3.0 * h_edge / _RISE, 3.0 * full / _RISE
+        theta = np.arctan(b) - np.arcsin(a / np.sqrt(1.0 + b * b))
+        start = h_edge / np.cos(theta)
+        faces.append((start + (full - start) * ease, h_edge * np.sin(theta)))
     (h_top, wall_top), (h_bottom, wall_bottom) = faces
     return _SurfaceMaps(outline_distance, mid, h_edge, h_top, h_bottom, wall_top, wall_bottom)
 

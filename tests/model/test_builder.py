@@ -62,13 +62,13 @@ def test_capsule_reaches_the_targets():
     capsule = trimesh.creation.capsule(height=0.12, radius=0.03, count=[48, 48])
     organ = build_organ(surface_of(capsule, "capsule"), spheres=300, seed=0)
     assert_targets(organ.report())
-    # along the cylinder (|z| < 0.045 m, away from the caps at |z| > 0.06 m) the large spheres lie
-    # on the medial axis x = y = 0 with the capsule's radius (inscribed radius of the 48-gon,
-    # 0.02994 m, plus the allowance)
-    large = (organ.sphere_radii > 0.025) & (np.abs(organ.sphere_centers[:, 2]) < 0.045)
-    assert large.sum() >= 10
-    np.testing.assert_allclose(organ.sphere_centers[large, :2], 0.0, atol=1e-3)
-    np.testing.assert_allclose(organ.sphere_radii[large], 0.02994 + 2e-4, atol=4e-4)
+    # a ball as large as the capsule's radius (inscribed radius of the 48-gon, 0.02994 m, plus the
+    # 0.2 mm allowance) fits only on the medial axis x = y = 0 of the cylinder part (|z| <= 0.06)
+    large = organ.sphere_radii > 0.0299
+    assert large.sum() >= 5
+    np.testing.assert_allclose(organ.sphere_centers[large, :2], 0.0, atol=5e-4)
+    assert np.all(np.abs(organ.sphere_centers[large, 2]) <= 0.0605)
+    np.testing.assert_allclose(organ.sphere_radii[large], 0.02994 + 2e-4, atol=1e-4)
 
 
 @pytest.fixture(scope="module")
