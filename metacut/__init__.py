@@ -13,6 +13,7 @@ from metacut.errors import BuildError, MeshError, MetacutError, OrganFileError
 from metacut.io.surface_mesh import SurfaceMesh, load_surface_mesh
 from metacut.model.builder import BuildParameters, build_organ
 from metacut.model.organ import Organ, load_organ
+from metacut.version import __version__
 
 __all__ = [
     "BuildError",
@@ -26,8 +27,8 @@ __all__ = [
     "default_organ",
     "load_organ",
     "load_surface_mesh",
+    "__version__",
 ]
-__version__ = "0.1.0"
 
 
 def default_organ(*, spheres: int = 500, seed: int = 0, quiet: bool = True) -> Organ:

@@ -34,7 +34,7 @@ from metacut.geometry.procedural_texture import procedural_tissue_texture
 # Nominal shape, metres. Footprint lobes: (centre x, centre z, radius x, radius z, angle rad).
 _LOBES = np.array(
     [
-        [0.036, 0.000, 0.046, 0.060, 0.0],  # right lobe
+        [0.036, 0.002, 0.048, 0.066, 0.0],  # right lobe
         [-0.005, 0.018, 0.035, 0.038, 0.0],  # medial part (caudate, quadrate region)
         [-0.042, 0.016, 0.044, 0.030, -0.30],  # left lobe, tip turned cranially
     ]
@@ -47,13 +47,13 @@ _DOME = np.array([0.010, 0.010, 0.0, 0.22, 0.16])
 # Gaussian bumps (centre x, centre z, sigma x, sigma z, amplitude), m.
 _TOP_BUMPS = np.array(
     [
-        [0.032, 0.006, 0.075, 0.080, 0.036],  # right lobe dome
+        [0.030, 0.006, 0.090, 0.090, 0.034],  # right lobe dome
         [-0.038, 0.018, 0.040, 0.030, 0.008],  # left lobe
     ]
 )
 _BOTTOM_BUMPS = np.array(
     [
-        [0.034, 0.006, 0.070, 0.075, 0.030],  # right lobe
+        [0.032, 0.006, 0.085, 0.085, 0.028],  # right lobe
         [-0.038, 0.018, 0.040, 0.030, 0.005],  # left lobe
         [0.002, 0.030, 0.016, 0.014, 0.010],  # caudate lobe, posterior-cranial
         [0.048, -0.028, 0.014, 0.012, -0.008],  # gallbladder fossa on the right lobe
@@ -62,11 +62,11 @@ _BOTTOM_BUMPS = np.array(
 _EDGE_BASE = 0.0065  # rim bead radius where no bump lifts it: minimum half-thickness, m
 _EDGE_BUMPS = np.array(
     [
-        [0.075, 0.010, 0.030, 0.060, 0.012],  # rounded lateral wall of the right lobe
-        [0.020, 0.060, 0.045, 0.020, 0.010],  # rounded cranial border (under the diaphragm)
+        [0.075, 0.012, 0.030, 0.060, 0.016],  # rounded lateral wall of the right lobe
+        [0.025, 0.065, 0.050, 0.022, 0.014],  # rounded cranial border (under the diaphragm)
     ]
 )
-_RISE = 0.028  # depth at which the slab reaches its full thickness, m
+_RISE = 0.024  # depth at which the slab reaches its full thickness, m
 
 _GRID_SPACING = 1.6e-3  # marching-cubes voxel, m
 _OUTLINE_SPACING = 2.5e-4  # 2D sampling of the footprint outline, m

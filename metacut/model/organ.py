@@ -18,6 +18,7 @@ import numpy as np
 from metacut.errors import OrganFileError
 from metacut.geometry.sphere_graph import component_count
 from metacut.io.surface_mesh import SurfaceMesh
+from metacut.version import __version__
 
 ORGAN_ARRAYS = (
     "sphere_centers",
@@ -183,8 +184,6 @@ def load_organ(path: str | os.PathLike) -> Organ:
 
 
 def _header(organ: Organ) -> dict[str, Any]:
-    from metacut import __version__
-
     return {
         "name": organ.surface.name,
         "units": "m",
