@@ -12,59 +12,45 @@ from numba import njit, prange
 class PointGrid:
     """A uniform-grid bucket index of fixed points, for ball queries.
 
+    The points are stored sorted by grid cell (``self.points``), and every index this grid returns
+    refers to that order; a ball's list of covered points therefore comes out sorted.
+
     Args:
         points: (N, 3) float64, m.
         cell_size: grid spacing, m (about the typical query radius / 2 is a good choice).
     """
 
     def __init__(self, points: np.ndarray, cell_size: float) -> None:
-        self.points = np.ascontiguousarray(points, dtype=np.float64)
-        self.lower = self.points.min(axis=0) - 1e-9 if len(points) else np.zeros(3)
+        points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         self.cell_size = float(cell_size)
-        upper = self.points.max(axis=0) if len(points) else np.zeros(3)
+        self.lower = points.min(axis=0) - 1e-9 if len(points) else np.zeros(3)
+        upper = points.max(axis=0) if len(points) else np.zeros(3)
         self.shape = np.maximum(np.ceil((upper - self.lower) / cell_size).astype(np.int64), 1) + 1
-        self.order, self.cell_start = _bucket_points(self.points, self.lower, self.cell_size, self.shape)
+        ijk = np.clip(((points - self.lower) / cell_size).astype(np.int64), 0, self.shape - 1)
+        cells = (ijk[:, 0] * self.shape[1] + ijk[:, 1]) * self.shape[2] + ijk[:, 2]
+        order = np.argsort(cells, kind="stable")
+        self.points = np.ascontiguousarray(points[order])
+        counts = np.bincount(cells, minlength=int(np.prod(self.shape)))
+        self.cell_start = np.zeros(len(counts) + 1, dtype=np.int64)
+        np.cumsum(counts, out=self.cell_start[1:])
 
     def cover(self, centers: np.ndarray, radii: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Points strictly inside each ball, as CSR (offsets (B+1,), point indices) int64."""
+        """Points strictly inside each ball, as CSR (offsets (B+1,), sorted point indices) int64."""
         centers = np.ascontiguousarray(centers, dtype=np.float64).reshape(-1, 3)
         radii = np.ascontiguousarray(radii, dtype=np.float64)
         counts = np.zeros(len(radii), dtype=np.int64)
-        _ball_scan(self.points, self.order, self.cell_start, self.lower, self.cell_size, self.shape,
+        _ball_scan(self.points, self.cell_start, self.lower, self.cell_size, self.shape,
                    centers, radii, counts, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
         offsets = np.zeros(len(radii) + 1, dtype=np.int64)
         np.cumsum(counts, out=offsets[1:])
         indices = np.empty(offsets[-1], dtype=np.int64)
-        _ball_scan(self.points, self.order, self.cell_start, self.lower, self.cell_size, self.shape,
+        _ball_scan(self.points, self.cell_start, self.lower, self.cell_size, self.shape,
                    centers, radii, counts, offsets, indices)
         return offsets, indices
 
 
-@njit(cache=True)
-def _cell_of(p, lower, cell_size, shape):
-    i = min(max(int((p[0] - lower[0]) / cell_size), 0), shape[0] - 1)
-    j = min(max(int((p[1] - lower[1]) / cell_size), 0), shape[1] - 1)
-    k = min(max(int((p[2] - lower[2]) / cell_size), 0), shape[2] - 1)
-    return (i * shape[1] + j) * shape[2] + k
-
-
-@njit(cache=True)
-def _bucket_points(points, lower, cell_size, shape):
-    n = points.shape[0]
-    cells = np.empty(n, dtype=np.int64)
-    for a in range(n):
-        cells[a] = _cell_of(points[a], lower, cell_size, shape)
-    order = np.argsort(cells, kind="mergesort")
-    cell_start = np.zeros(shape[0] * shape[1] * shape[2] + 1, dtype=np.int64)
-    for a in range(n):
-        cell_start[cells[a] + 1] += 1
-    for c in range(1, cell_start.shape[0]):
-        cell_start[c] += cell_start[c - 1]
-    return order, cell_start
-
-
 @njit(cache=True, parallel=True)
-def _ball_scan(points, order, cell_start, lower, cell_size, shape, centers, radii,
+def _ball_scan(points, cell_start, lower, cell_size, shape, centers, radii,
                counts_out, offsets, indices_out):
     """First pass (offsets empty): count points per ball; second pass: write their indices."""
     fill = offsets.shape[0] > 0
@@ -82,8 +68,7 @@ def _ball_scan(points, order, cell_start, lower, cell_size, shape, centers, radi
             for j in range(lo[1], hi[1] + 1):
                 for k in range(lo[2], hi[2] + 1):
                     cell = (i * shape[1] + j) * shape[2] + k
-                    for s in range(cell_start[cell], cell_start[cell + 1]):
-                        p = order[s]
+                    for p in range(cell_start[cell], cell_start[cell + 1]):
                         dx = points[p, 0] - c[0]
                         dy = points[p, 1] - c[1]
                         dz = points[p, 2] - c[2]
@@ -91,14 +76,11 @@ def _ball_scan(points, order, cell_start, lower, cell_size, shape, centers, radi
                             if fill:
                                 indices_out[offsets[b] + n] = p
                             n += 1
-        if fill:
-            # keep each ball's list sorted so results do not depend on the grid layout
-            indices_out[offsets[b]:offsets[b] + n].sort()
-        else:
+        if not fill:
             counts_out[b] = n
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def union_gap(points, centers, radii):
     """Distance from each point to the union of balls, 0 inside it.
 
@@ -111,7 +93,7 @@ def union_gap(points, centers, radii):
         (N,) float64, m: ``max(0, min_i |p - c_i| - r_i)``.
     """
     out = np.empty(points.shape[0])
-    for a in prange(points.shape[0]):
+    for a in range(points.shape[0]):
         best = np.inf
         for b in range(centers.shape[0]):
             dx = points[a, 0] - centers[b, 0]

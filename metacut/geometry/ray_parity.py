@@ -10,7 +10,7 @@ winding-number test everywhere except inside self-intersecting folds.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 
 class RayParity:
@@ -39,37 +39,30 @@ class RayParity:
                        self.cell_size, self.shape, points)
 
 
-@njit(cache=True)
-def _bucket_triangles(tri, lower, cell_size, shape):
+def _bucket_triangles(
+    tri: np.ndarray, lower: np.ndarray, cell_size: float, shape: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """CSR from xy grid cell to the triangles whose xy bounding box overlaps it."""
-    n_cells = shape[0] * shape[1]
-    counts = np.zeros(n_cells + 1, dtype=np.int64)
-    for pass_index in range(2):
-        if pass_index == 1:
-            for c in range(1, n_cells + 1):
-                counts[c] += counts[c - 1]
-            faces_out = np.empty(counts[n_cells], dtype=np.int64)
-            fill = counts[:-1].copy()
-        for f in range(tri.shape[0]):
-            i0 = min(int((tri[f, :, 0].min() - lower[0]) / cell_size), shape[0] - 1)
-            i1 = min(int((tri[f, :, 0].max() - lower[0]) / cell_size), shape[0] - 1)
-            j0 = min(int((tri[f, :, 1].min() - lower[1]) / cell_size), shape[1] - 1)
-            j1 = min(int((tri[f, :, 1].max() - lower[1]) / cell_size), shape[1] - 1)
-            for i in range(i0, i1 + 1):
-                for j in range(j0, j1 + 1):
-                    c = i * shape[1] + j
-                    if pass_index == 0:
-                        counts[c + 1] += 1
-                    else:
-                        faces_out[fill[c]] = f
-                        fill[c] += 1
-    return counts, faces_out
+    lo = np.clip(((tri[:, :, :2].min(axis=1) - lower) / cell_size).astype(np.int64), 0, shape - 1)
+    hi = np.clip(((tri[:, :, :2].max(axis=1) - lower) / cell_size).astype(np.int64), 0, shape - 1)
+    span = hi - lo + 1
+    per_face = span[:, 0] * span[:, 1]
+    face = np.repeat(np.arange(len(tri)), per_face)
+    local = np.arange(per_face.sum()) - np.repeat(np.cumsum(per_face) - per_face, per_face)
+    i = lo[face, 0] + local // span[face, 1]
+    j = lo[face, 1] + local % span[face, 1]
+    cell = i * shape[1] + j
+    order = np.argsort(cell, kind="stable")
+    counts = np.bincount(cell, minlength=int(shape[0] * shape[1]))
+    start = np.zeros(len(counts) + 1, dtype=np.int64)
+    np.cumsum(counts, out=start[1:])
+    return start, face[order].astype(np.int64)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def _parity(vertices, faces, cell_start, cell_faces, lower, cell_size, shape, points):
     out = np.zeros(points.shape[0], dtype=np.bool_)
-    for a in prange(points.shape[0]):
+    for a in range(points.shape[0]):
         px, py, pz = points[a, 0], points[a, 1], points[a, 2]
         i = int((px - lower[0]) / cell_size)
         j = int((py - lower[1]) / cell_size)

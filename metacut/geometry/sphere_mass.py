@@ -10,14 +10,14 @@ organ's mass. Every sphere gets at least one point so that no mass is zero.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def power_cell_owner(points, centers, radii):
     """(N,) int64 index of the sphere with least power distance to each point."""
     owner = np.empty(points.shape[0], dtype=np.int64)
-    for a in prange(points.shape[0]):
+    for a in range(points.shape[0]):
         best = np.inf
         best_b = 0
         for b in range(centers.shape[0]):

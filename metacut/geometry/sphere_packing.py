@@ -7,8 +7,6 @@ inside it, and the organ's coverage is the covered fraction of those points.
 
 from __future__ import annotations
 
-import heapq
-
 import numpy as np
 from numba import njit
 from scipy.spatial import cKDTree
@@ -18,11 +16,29 @@ from metacut.geometry.surface_query import SurfaceQuery
 
 
 @njit(cache=True)
+def _sift_down(keys, values, stamps, size, i):
+    while True:
+        largest = i
+        for child in (2 * i + 1, 2 * i + 2):
+            if child < size and (
+                keys[child] > keys[largest]
+                or (keys[child] == keys[largest] and values[child] < values[largest])
+            ):
+                largest = child
+        if largest == i:
+            return
+        keys[i], keys[largest] = keys[largest], keys[i]
+        values[i], values[largest] = values[largest], values[i]
+        stamps[i], stamps[largest] = stamps[largest], stamps[i]
+        i = largest
+
+
+@njit(cache=True)
 def select_cover(offsets, indices, covered, count):
-    """Greedy maximum coverage (lazy greedy with a max-heap; ties broken by lower index).
+    """Greedy maximum coverage (lazy greedy on an array max-heap; ties go to the lower index).
 
     Args:
-        offsets, indices: CSR of the interior points covered by each candidate ball (int64).
+        offsets, indices: CSR of the points covered by each candidate ball (int64).
         covered: (P,) bool, points already covered (updated in place).
         count: how many balls to choose.
 
@@ -30,25 +46,36 @@ def select_cover(offsets, indices, covered, count):
         (K,) int64 indices of the chosen candidates in the order chosen, K ≤ count (fewer when
         everything is covered).
     """
-    heap = [(-(offsets[b + 1] - offsets[b]), b, -1) for b in range(offsets.shape[0] - 1)]
-    heapq.heapify(heap)
+    size = offsets.shape[0] - 1
+    keys = np.empty(size, dtype=np.int64)
+    values = np.arange(size)
+    stamps = np.full(size, -1, dtype=np.int64)
+    for b in range(size):
+        keys[b] = 0
+        for s in range(offsets[b], offsets[b + 1]):
+            if not covered[indices[s]]:
+                keys[b] += 1
+    for i in range(size // 2 - 1, -1, -1):
+        _sift_down(keys, values, stamps, size, i)
     chosen = np.empty(count, dtype=np.int64)
     n = 0
-    while n < count and len(heap) > 0:
-        neg_gain, b, stamp = heapq.heappop(heap)
-        if neg_gain == 0:
-            break
-        if stamp == n:
+    while n < count and size > 0 and keys[0] > 0:
+        b = values[0]
+        if stamps[0] == n:
             chosen[n] = b
             n += 1
             for s in range(offsets[b], offsets[b + 1]):
                 covered[indices[s]] = True
-            continue
-        gain = 0
-        for s in range(offsets[b], offsets[b + 1]):
-            if not covered[indices[s]]:
-                gain += 1
-        heapq.heappush(heap, (-gain, b, n))
+            size -= 1
+            keys[0], values[0], stamps[0] = keys[size], values[size], stamps[size]
+        else:
+            gain = 0
+            for s in range(offsets[b], offsets[b + 1]):
+                if not covered[indices[s]]:
+                    gain += 1
+            keys[0] = gain
+            stamps[0] = n
+        _sift_down(keys, values, stamps, size, 0)
     return chosen[:n]
 
 
@@ -265,27 +292,26 @@ def trim_to_count(
     return centers[keep], radii[keep]
 
 
-@njit(cache=True)
-def _attraction_directions(centers, uncovered, offsets, indices):
-    """Unit Coulomb resultant of the uncovered points near each sphere (zero when none)."""
-    out = np.zeros_like(centers)
-    for b in range(centers.shape[0]):
-        f = np.zeros(3)
-        for s in range(offsets[b], offsets[b + 1]):
-            p = indices[s]
-            dx = uncovered[p, 0] - centers[b, 0]
-            dy = uncovered[p, 1] - centers[b, 1]
-            dz = uncovered[p, 2] - centers[b, 2]
-            n = np.sqrt(dx * dx + dy * dy + dz * dz)
-            if n > 0.0:
-                w = 1.0 / (n * n * n)
-                f[0] += dx * w
-                f[1] += dy * w
-                f[2] += dz * w
-        n = np.sqrt((f * f).sum())
-        if n > 0.0:
-            out[b] = f / n
-    return out
+def _attraction_directions(
+    centers: np.ndarray, charges: np.ndarray, offsets: np.ndarray, indices: np.ndarray
+) -> np.ndarray:
+    """Unit Coulomb resultant ``sum_v (v - c) / |v - c|^3`` of the charges near each sphere.
+
+    Args:
+        centers: (B, 3) m. charges: (P, 3) m. offsets, indices: CSR of the charges near each ball.
+
+    Returns:
+        (B, 3) unit vectors (zero where no charge pulls).
+    """
+    ball = np.repeat(np.arange(len(centers)), np.diff(offsets))
+    d = charges[indices] - centers[ball]
+    n = np.linalg.norm(d, axis=1)
+    w = np.where(n > 0.0, 1.0 / np.maximum(n, 1e-300) ** 3, 0.0)
+    force = np.column_stack(
+        [np.bincount(ball, weights=d[:, k] * w, minlength=len(centers)) for k in range(3)]
+    )
+    norm = np.linalg.norm(force, axis=1, keepdims=True)
+    return np.where(norm > 0.0, force / np.maximum(norm, 1e-300), 0.0)
 
 
 @njit(cache=True)

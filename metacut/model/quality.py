@@ -47,11 +47,11 @@ def packing_quality(
     inside_centers = query.inside(sphere_centers)
     protrusion = np.where(inside_centers, sphere_radii - distance, sphere_radii + distance)
     margin = max(float(protrusion.max(initial=0.0)), 0.0) + 1e-9
-    points = jittered_grid(lower - margin, upper + margin, volume_samples, rng)
-    inside = query.contains(points)
     cell = max(float(np.median(sphere_radii)), diagonal * 1e-3)
-    _, covered_idx = PointGrid(points, cell).cover(sphere_centers, sphere_radii)
-    in_union = np.zeros(len(points), dtype=bool)
+    grid = PointGrid(jittered_grid(lower - margin, upper + margin, volume_samples, rng), cell)
+    inside = query.contains(grid.points)
+    _, covered_idx = grid.cover(sphere_centers, sphere_radii)
+    in_union = np.zeros(len(grid.points), dtype=bool)
     in_union[covered_idx] = True
     surface_points, _ = sample_surface(query.vertices, query.faces, surface_samples, rng)
     gap = union_gap(surface_points, sphere_centers, sphere_radii) / diagonal
