@@ -50,7 +50,9 @@ def _cold_seconds(args: argparse.Namespace) -> float:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawTextHelpFormatter
+    )
     parser.add_argument("--mesh", type=Path, default=DEFAULT_MESH)
     parser.add_argument("--scale", type=float, default=None)
     parser.add_argument("--units", choices=["m", "cm", "mm"], default=None)
@@ -74,14 +76,26 @@ def main() -> None:
     result["build_seconds_all"] = seconds
     result["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     result["mesh"] = str(args.mesh)
-    result["machine"] = f"{platform.machine()} {os.cpu_count()} cores, {platform.python_implementation()} {platform.python_version()}"
+    result["machine"] = (
+        f"{platform.machine()} {os.cpu_count()} cores, {platform.python_implementation()} {platform.python_version()}"
+    )
     if args.counts:
         sweep = {}
         for count in (int(c) for c in args.counts.split(",")):
             report = _build(args, count).report()
-            sweep[str(count)] = {k: report[k] for k in (
-                "spheres", "coverage", "outside_fraction", "surface_gap_mean_rel",
-                "surface_gap_max_rel", "radius_min_m", "links_per_sphere_max", "build_seconds")}
+            sweep[str(count)] = {
+                k: report[k]
+                for k in (
+                    "spheres",
+                    "coverage",
+                    "outside_fraction",
+                    "surface_gap_mean_rel",
+                    "surface_gap_max_rel",
+                    "radius_min_m",
+                    "links_per_sphere_max",
+                    "build_seconds",
+                )
+            }
         result["sweep"] = sweep
     if args.cold:
         result["first_build_seconds_cold_cache"] = _cold_seconds(args)

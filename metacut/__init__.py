@@ -23,11 +23,11 @@ __all__ = [
     "Organ",
     "OrganFileError",
     "SurfaceMesh",
+    "__version__",
     "build_organ",
     "default_organ",
     "load_organ",
     "load_surface_mesh",
-    "__version__",
 ]
 
 

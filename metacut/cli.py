@@ -119,6 +119,8 @@ def _write_outputs(
     if not quiet:
         for note in organ.surface.notes:
             print(f"note: {note}")
+        for warning in organ.build.get("warnings", []):
+            print(f"warning: {warning}")
         print(f"organ '{organ.surface.name}':")
         print(format_report(organ.report()))
         print("wrote " + ", ".join(written))

@@ -33,7 +33,19 @@ def test_build_inspect_export_on_the_sofa_liver(shared_data, tmp_path, capsys):
     assert main(["inspect", str(organ), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["coverage"] == figures["coverage"]
 
-    assert main(["export", str(organ), "--sph", str(tmp_path / "l.sph"), "--obj", str(tmp_path / "l.obj")]) == 0
+    assert (
+        main(
+            [
+                "export",
+                str(organ),
+                "--sph",
+                str(tmp_path / "l.sph"),
+                "--obj",
+                str(tmp_path / "l.obj"),
+            ]
+        )
+        == 0
+    )
     assert (tmp_path / "l.sph").read_text().startswith("sph 1.0")
     assert (tmp_path / "l.png").is_file()
 
@@ -72,5 +84,12 @@ def test_console_script_runs_the_default_demo(tmp_path):
     assert result.returncode == 0, result.stderr
     assert "coverage" in result.stdout
     names = sorted(p.name for p in Path(out).iterdir())
-    assert names == ["default.mtl", "default.obj", "default.organ", "default.png", "default.sph", "report.json"]
+    assert names == [
+        "default.mtl",
+        "default.obj",
+        "default.organ",
+        "default.png",
+        "default.sph",
+        "report.json",
+    ]
     assert json.loads((out / "report.json").read_text())["spheres"] == 120

@@ -45,5 +45,7 @@ def test_no_import_runs_back_up_the_layers():
 
 def test_import_metacut_does_not_load_heavy_optional_modules():
     code = "import sys, metacut; print(sorted(m for m in ('igl', 'polyscope', 'pythoncdt') if m in sys.modules))"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    ).stdout
     assert out.strip() == "[]"

@@ -39,19 +39,40 @@ class PointGrid:
         centers = np.ascontiguousarray(centers, dtype=np.float64).reshape(-1, 3)
         radii = np.ascontiguousarray(radii, dtype=np.float64)
         counts = np.zeros(len(radii), dtype=np.int64)
-        _ball_scan(self.points, self.cell_start, self.lower, self.cell_size, self.shape,
-                   centers, radii, counts, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
+        _ball_scan(
+            self.points,
+            self.cell_start,
+            self.lower,
+            self.cell_size,
+            self.shape,
+            centers,
+            radii,
+            counts,
+            np.zeros(0, dtype=np.int64),
+            np.zeros(0, dtype=np.int64),
+        )
         offsets = np.zeros(len(radii) + 1, dtype=np.int64)
         np.cumsum(counts, out=offsets[1:])
         indices = np.empty(offsets[-1], dtype=np.int64)
-        _ball_scan(self.points, self.cell_start, self.lower, self.cell_size, self.shape,
-                   centers, radii, counts, offsets, indices)
+        _ball_scan(
+            self.points,
+            self.cell_start,
+            self.lower,
+            self.cell_size,
+            self.shape,
+            centers,
+            radii,
+            counts,
+            offsets,
+            indices,
+        )
         return offsets, indices
 
 
 @njit(cache=True, parallel=True)
-def _ball_scan(points, cell_start, lower, cell_size, shape, centers, radii,
-               counts_out, offsets, indices_out):
+def _ball_scan(
+    points, cell_start, lower, cell_size, shape, centers, radii, counts_out, offsets, indices_out
+):
     """First pass (offsets empty): count points per ball; second pass: write their indices."""
     fill = offsets.shape[0] > 0
     for b in prange(centers.shape[0]):

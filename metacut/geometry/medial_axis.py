@@ -17,7 +17,9 @@ from metacut.geometry.sampling import sample_surface
 from metacut.geometry.surface_query import SurfaceQuery
 
 
-def tetrahedron_circumcenters(points: np.ndarray, tets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def tetrahedron_circumcenters(
+    points: np.ndarray, tets: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Circumcentres and circumradii of tetrahedra.
 
     Args:
@@ -76,7 +78,9 @@ def medial_candidates(
         # The Voronoi radius bounds D(c) from above; thin on it first, so the winding-number test
         # and the exact (for points far from the surface, slow) distance query run on one centre
         # per cell only.
-        centers, voronoi_radii = thin_candidates(centers[maybe], voronoi_radii[maybe], min_radius=min_radius)
+        centers, voronoi_radii = thin_candidates(
+            centers[maybe], voronoi_radii[maybe], min_radius=min_radius
+        )
         inside = query.inside(centers)
         centers, voronoi_radii = centers[inside], voronoi_radii[inside]
         distance, _, closest = query.closest(centers)
@@ -105,6 +109,8 @@ def thin_candidates(
     Returns:
         centres (C, 3) and radii (C,), sorted by decreasing radius (ties by position order).
     """
+    if len(radii) == 0:
+        return centers.reshape(0, 3), radii
     size_class = np.floor(np.log(radii / min_radius) / np.log(growth)).astype(np.int64)
     cell_size = 0.25 * min_radius * growth ** size_class.astype(np.float64)
     cells = np.floor((centers - centers.min(axis=0)) / cell_size[:, None]).astype(np.int64)

@@ -1,21 +1,24 @@
 """The built-in default organ: a liver-like closed surface, UV atlas and texture from a seed.
 
-The shape is a thick curved sheet. A 2D footprint outline ``Omega`` (a smooth union of ellipses
-in the x-z plane, with a notch) carries a mid-surface height ``mid(x, z)`` and two half-thickness
-maps, ``h_top`` above and ``h_bottom`` below it. Around the outline the sheet ends in a round
-bead of radius ``h_edge(x, z)`` centred on the mid-surface, so the organ is nowhere thinner than
-``2 * min(h_edge)``. The implicit field is sampled on a grid, meshed by marching cubes, smoothed
-(Taubin), decimated (fast-simplification) and checked to be a closed 2-manifold of genus 0.
+Shape: a thick curved sheet, blurred like a metaball field. A footprint ``Omega`` in the x-z
+plane (a smooth union of ellipses with a notch) carries a dome-shaped mid-surface
+``y = mid(x, z)`` and a core of half-thicknesses ``h_top`` above and ``h_bottom`` below it
+(sums of Gaussian bumps that ease to zero at the outline: a sharp-edged lens). The core's
+indicator is blurred by a Gaussian of width ``_BLUR`` and the organ is where the blur exceeds
+``_LEVEL``: the result is smooth everywhere, keeps the thick lobes and turns every thin edge
+into a rounded rim about 1.3 cm thick. The field is sampled on a grid, meshed by marching
+cubes, smoothed (Taubin), decimated (fast-simplification) and checked to be a closed
+2-manifold of genus 0.
 
 Frame (docs/conventions.md): the organ lies as in a supine patient seen by the surgeon: y up
 (anterior, the organ's thickness and smallest extent), x towards the patient's right (the big
 right lobe at +x, the thin left lobe at -x), z cranial. Lengths in metres.
 
-UVs: a two-chart atlas without overlap. Faces above the mid-surface map to the upper half of
-the texture, faces below it to the lower half, both by the footprint position (x, z); on the
-bead the position is unfolded by arc length. The seam runs along the rim (the bead's equator),
-where the two charts meet as mirror images about v = 0.5; the texture returned is mirrored the
-same way, so the seam shows no break.
+UVs: a two-chart atlas without overlap, seam along the rim. Faces above the mid-surface form
+the upper chart, flattened by least-squares conformal maps (LSCM, Levy et al. 2002) into the
+upper half of the texture; faces below form the lower chart, flattened with its rim pinned to
+the mirror image (about v = 0.5) of the upper chart's rim. The returned texture is mirrored the
+same way, so the two sides of the seam show the same texels and the seam does not show.
 """
 
 from __future__ import annotations
@@ -25,8 +28,10 @@ from dataclasses import dataclass
 import fast_simplification
 import numpy as np
 import scipy.sparse
-from scipy.spatial import cKDTree
-from skimage.measure import find_contours, marching_cubes
+import scipy.sparse.csgraph
+import scipy.sparse.linalg
+from scipy.ndimage import gaussian_filter
+from skimage.measure import marching_cubes
 
 from metacut.errors import BuildError
 from metacut.geometry.procedural_texture import procedural_tissue_texture
@@ -34,57 +39,49 @@ from metacut.geometry.procedural_texture import procedural_tissue_texture
 # Nominal shape, metres. Footprint lobes: (centre x, centre z, radius x, radius z, angle rad).
 _LOBES = np.array(
     [
-        [0.036, 0.002, 0.048, 0.066, 0.0],  # right lobe
-        [-0.005, 0.018, 0.035, 0.038, 0.0],  # medial part (caudate, quadrate region)
-        [-0.042, 0.016, 0.044, 0.030, -0.30],  # left lobe, tip turned cranially
+        [0.036, 0.002, 0.050, 0.068, 0.0],  # right lobe
+        [-0.005, 0.018, 0.036, 0.040, 0.0],  # medial part (caudate and quadrate region)
+        [-0.043, 0.016, 0.046, 0.032, -0.30],  # left lobe, tip turned cranially
     ]
 )
 _LOBE_BLEND = 0.030  # smooth-min width between the lobes' outlines, m
-_NOTCH = np.array([-0.012, -0.028, 0.011])  # umbilical notch on the caudal border: x, z, radius
+_NOTCH = np.array([-0.012, -0.029, 0.012])  # umbilical notch on the caudal border: x, z, radius
 _NOTCH_BLEND = 0.008
-# Mid-surface: a dome, apex (x, z, y), curvature radii (x, z), m.
-_DOME = np.array([0.010, 0.010, 0.0, 0.22, 0.16])
-# Gaussian bumps (centre x, centre z, sigma x, sigma z, amplitude), m.
+_DOME = np.array([0.010, 0.010, 0.0, 0.22, 0.16])  # mid-surface apex x, z, y; radii x, z
+# Core half-thickness bumps: (centre x, centre z, sigma x, sigma z, amplitude), m.
 _TOP_BUMPS = np.array(
     [
-        [0.030, 0.006, 0.090, 0.090, 0.034],  # right lobe dome
-        [-0.038, 0.018, 0.040, 0.030, 0.008],  # left lobe
+        [0.030, 0.006, 0.090, 0.090, 0.040],  # right lobe, dome under the diaphragm
+        [-0.040, 0.018, 0.045, 0.032, 0.009],  # left lobe
     ]
 )
 _BOTTOM_BUMPS = np.array(
     [
-        [0.032, 0.006, 0.085, 0.085, 0.028],  # right lobe
-        [-0.038, 0.018, 0.040, 0.030, 0.005],  # left lobe
+        [0.032, 0.006, 0.085, 0.085, 0.032],  # right lobe
+        [-0.040, 0.018, 0.045, 0.032, 0.006],  # left lobe
         [0.002, 0.030, 0.016, 0.014, 0.010],  # caudate lobe, posterior-cranial
         [0.048, -0.028, 0.014, 0.012, -0.008],  # gallbladder fossa on the right lobe
     ]
 )
-_EDGE_BASE = 0.0065  # rim bead radius where no bump lifts it: minimum half-thickness, m
-_EDGE_BUMPS = np.array(
-    [
-        [0.075, 0.012, 0.030, 0.060, 0.016],  # rounded lateral wall of the right lobe
-        [0.025, 0.065, 0.050, 0.022, 0.014],  # rounded cranial border (under the diaphragm)
-    ]
-)
-_RISE = 0.024  # depth at which the slab reaches its full thickness, m
+_RISE = 0.024  # depth inside the outline at which the core reaches full thickness, m
+_BLUR = 0.005  # standard deviation of the Gaussian blur of the core, m
+_LEVEL = 0.3  # iso-level of the blurred core indicator (0.5 would keep flat faces in place)
 
 _GRID_SPACING = 1.6e-3  # marching-cubes voxel, m
-_OUTLINE_SPACING = 2.5e-4  # 2D sampling of the footprint outline, m
 _TAUBIN_ITERATIONS = 8
-_DECIMATION_AGGRESSION = (7.0, 5.0, 3.0, 8.0)  # tried in turn until the result is manifold
-_UV_MARGIN = 0.02  # free border of each atlas chart, fraction of the texture
+_DECIMATION_AGGRESSION = (3.0, 2.0, 5.0, 7.0)  # tried in turn until the result is manifold
+_UV_MARGIN = 0.02  # free border around the atlas charts, fraction of the texture
 
 
 @dataclass(frozen=True)
 class _LiverShape:
-    """Seed-perturbed shape parameters (rows as the nominal tables above), metres."""
+    """Seed-perturbed shape parameters, rows as in the nominal tables above, metres."""
 
     lobes: np.ndarray
     notch: np.ndarray
     dome: np.ndarray
     top_bumps: np.ndarray
     bottom_bumps: np.ndarray
-    edge_bumps: np.ndarray
 
 
 def procedural_liver(
@@ -95,8 +92,8 @@ def procedural_liver(
     Args:
         seed: seeds ``numpy.random.default_rng``; the same seed gives identical arrays, another
             seed a slightly different shape and texture.
-        target_faces: triangle count the decimation aims at (the result is within a few
-            faces of it), 2000 to 60000.
+        target_faces: triangle count the decimation aims at (the result is within a few faces
+            of it), 2000 to 40000.
         texture_size: texture width and height in pixels, an even number from 64 to 8192.
 
     Returns:
@@ -105,23 +102,22 @@ def procedural_liver(
         corner_uvs: (F, 3, 2) float64 in [0, 1], v up; see the module docstring.
         texture: (texture_size, texture_size, 3) uint8, row 0 at the top.
     """
-    if not 2000 <= target_faces <= 60000:
+    if not 2000 <= target_faces <= 40000:
         raise BuildError(
-            f"target_faces must be an integer from 2000 to 60000, got {target_faces!r}"
+            f"target_faces must be an integer from 2000 to 40000, got {target_faces!r}"
         )
     if not (64 <= texture_size <= 8192 and texture_size % 2 == 0):
         raise BuildError(
             f"texture_size must be an even integer from 64 to 8192, got {texture_size!r}"
         )
-    rng = np.random.default_rng(seed)
-    shape = _perturbed_shape(rng)
-    outline = cKDTree(_footprint_outline(shape))
-    vertices, faces = _marching_surface(shape, outline)
+    shape = _perturbed_shape(np.random.default_rng(seed))
+    field, origin = _liver_field(shape)
+    vertices, faces = _marching_surface(field, origin)
     vertices = _taubin_smooth(vertices, faces, iterations=_TAUBIN_ITERATIONS)
     vertices, faces = _decimate(vertices, faces, target_faces)
-    corner_uvs = _atlas_corner_uvs(shape, outline, vertices, faces)
-    tissue = procedural_tissue_texture(seed, size=texture_size)
-    half = tissue[: texture_size // 2]
+    above = vertices[:, 1] - _mid_height(shape, vertices[:, 0], vertices[:, 2])
+    corner_uvs = _atlas_corner_uvs(vertices, faces, above)
+    half = procedural_tissue_texture(seed, size=texture_size)[: texture_size // 2]
     texture = np.concatenate([half, half[::-1]], axis=0)
     return vertices, faces, corner_uvs, texture
 
@@ -129,19 +125,18 @@ def procedural_liver(
 def _perturbed_shape(rng: np.random.Generator) -> _LiverShape:
     """Nominal shape with small seed-driven changes: centres by up to 4 mm, sizes by up to 5 %."""
 
-    def jitter(table: np.ndarray, centre_cols: int, size_cols: slice) -> np.ndarray:
-        out = table.copy()
-        out[:, :centre_cols] += rng.uniform(-0.004, 0.004, (len(table), centre_cols))
-        out[:, size_cols] *= rng.uniform(0.95, 1.05, out[:, size_cols].shape)
+    def jitter(table: np.ndarray, size_columns: slice) -> np.ndarray:
+        out = np.array(table, dtype=np.float64, ndmin=2)
+        out[:, :2] += rng.uniform(-0.004, 0.004, (len(out), 2))
+        out[:, size_columns] *= rng.uniform(0.95, 1.05, out[:, size_columns].shape)
         return out
 
     return _LiverShape(
-        lobes=jitter(_LOBES, 2, slice(2, 4)),
-        notch=jitter(_NOTCH[None], 2, slice(2, 3))[0],
-        dome=jitter(_DOME[None], 2, slice(3, 5))[0],
-        top_bumps=jitter(_TOP_BUMPS, 2, slice(2, 5)),
-        bottom_bumps=jitter(_BOTTOM_BUMPS, 2, slice(2, 5)),
-        edge_bumps=jitter(_EDGE_BUMPS, 2, slice(2, 5)),
+        lobes=jitter(_LOBES, slice(2, 4)),
+        notch=jitter(_NOTCH, slice(2, 3))[0],
+        dome=jitter(_DOME, slice(3, 5))[0],
+        top_bumps=jitter(_TOP_BUMPS, slice(2, 5)),
+        bottom_bumps=jitter(_BOTTOM_BUMPS, slice(2, 5)),
     )
 
 
@@ -155,7 +150,7 @@ def _ellipse_field(x: np.ndarray, z: np.ndarray, lobe: np.ndarray) -> np.ndarray
     """Smooth field of a rotated ellipse, m: ~signed distance near it, -radius_x at its centre.
 
     First-order distance (k^2 - 1) / |grad k^2| with k^2 = |p / r|^2, its gradient norm kept
-    above 1 / radius_x so the field stays smooth at the centre.
+    above 1 / radius_x so that the field stays smooth at the centre.
     """
     cx, cz, rx, rz, angle = lobe
     c, s = np.cos(angle), np.sin(angle)
@@ -175,26 +170,6 @@ def _footprint_field(shape: _LiverShape, x: np.ndarray, z: np.ndarray) -> np.nda
     return -_smooth_min(-field, notch, _NOTCH_BLEND)
 
 
-def _footprint_outline(shape: _LiverShape) -> np.ndarray:
-    """(P, 2) float64 points (x, z), m, densely on the outline of ``Omega`` (its zero set)."""
-    lo = np.min(shape.lobes[:, :2] - shape.lobes[:, 2:4].max(axis=1, keepdims=True), axis=0)
-    hi = np.max(shape.lobes[:, :2] + shape.lobes[:, 2:4].max(axis=1, keepdims=True), axis=0)
-    step = 4.0 * _OUTLINE_SPACING
-    xs = np.arange(lo[0] - 4 * step, hi[0] + 4 * step, step)
-    zs = np.arange(lo[1] - 4 * step, hi[1] + 4 * step, step)
-    field = _footprint_field(shape, xs[:, None], zs[None, :])
-    contours = find_contours(field, 0.0)
-    if len(contours) != 1:
-        raise BuildError(f"the footprint outline has {len(contours)} loops, expected 1")
-    polyline = contours[0] * step + (xs[0], zs[0])
-    # Resample each segment finely so nearest-point distances are accurate to ~1e-6 m.
-    seg = np.diff(polyline, axis=0)
-    counts = np.maximum(np.ceil(np.linalg.norm(seg, axis=1) / _OUTLINE_SPACING), 1).astype(int)
-    t = np.concatenate([np.arange(n) / n for n in counts])
-    starts = np.repeat(np.arange(len(seg)), counts)
-    return polyline[starts] + t[:, None] * seg[starts]
-
-
 def _gauss_sum(bumps: np.ndarray, x: np.ndarray, z: np.ndarray) -> np.ndarray:
     """Sum of anisotropic Gaussians, rows (cx, cz, sx, sz, amplitude), m."""
     total = np.zeros(np.broadcast_shapes(np.shape(x), np.shape(z)))
@@ -203,85 +178,50 @@ def _gauss_sum(bumps: np.ndarray, x: np.ndarray, z: np.ndarray) -> np.ndarray:
     return total
 
 
-@dataclass(frozen=True)
-class _SurfaceMaps:
-    """The shape's 2D maps at footprint points (x, z), arrays of one broadcast shape, m."""
-
-    outline_distance: np.ndarray  # signed distance to the outline (negative inside Omega)
-    mid: np.ndarray  # mid-surface height y
-    h_edge: np.ndarray  # radius of the rim tube around the outline
-    h_top: np.ndarray  # slab half-thickness above the mid-surface
-    h_bottom: np.ndarray  # slab half-thickness below it
-    wall_top: np.ndarray  # outline distance where the slab's top meets the tube tangentially
-    wall_bottom: np.ndarray  # the same for its bottom
-
-
-def _surface_maps(
-    shape: _LiverShape, outline: cKDTree, x: np.ndarray, z: np.ndarray
-) -> _SurfaceMaps:
-    """Evaluate the 2D maps at points (x, z) (broadcastable arrays, m).
-
-    Each face of the slab runs from height h_edge / cos(theta) at the outline to its full
-    half-thickness h_edge + bumps at depth _RISE (ease-out cubic in depth, C2); outwards it
-    continues straight with slope tan(theta), chosen so that this line touches the rim tube, at
-    outline distance h_edge sin(theta).
-    """
-    x, z = np.broadcast_arrays(x, z)
-    footprint = _footprint_field(shape, x, z)
-    distance, _ = outline.query(np.stack([x.ravel(), z.ravel()], axis=1))
-    outline_distance = np.where(footprint > 0.0, 1.0, -1.0) * distance.reshape(x.shape)
+def _mid_height(shape: _LiverShape, x: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Height y of the mid-surface over footprint points (x, z), m: a dome."""
     ax, az, ay, rx, rz = shape.dome
-    mid = ay - 0.5 * ((x - ax) ** 2 / rx + (z - az) ** 2 / rz)
-    h_edge = _EDGE_BASE + _gauss_sum(shape.edge_bumps, x, z)
-    t = -footprint / _RISE
-    ease = np.where(t < 0.0, 3.0 * t, 1.0 - (1.0 - np.minimum(t, 1.0)) ** 3)
-    faces = []
-    for bumps in (shape.top_bumps, shape.bottom_bumps):
-        full = h_edge + _gauss_sum(bumps, x, z)
-        # Rim slope angle theta of the face h0 + (full - h0) * ease with h0 = h_edge / cos(theta):
-        # solves tan(theta) = 3 (full - h_edge / cos(theta)) / _RISE.
-        a, b = 3.0 * h_edge / _RISE, 3.0 * full / _RISE
-        theta = np.arctan(b) - np.arcsin(a / np.sqrt(1.0 + b * b))
-        start = h_edge / np.cos(theta)
-        faces.append((start + (full - start) * ease, h_edge * np.sin(theta)))
-    (h_top, wall_top), (h_bottom, wall_bottom) = faces
-    return _SurfaceMaps(outline_distance, mid, h_edge, h_top, h_bottom, wall_top, wall_bottom)
+    return ay - 0.5 * ((x - ax) ** 2 / rx + (z - az) ** 2 / rz)
 
 
-def _liver_field(maps: _SurfaceMaps, y: np.ndarray) -> np.ndarray:
-    """Implicit field (negative inside), ~m, at heights ``y`` over the maps' footprint points.
+def _liver_field(shape: _LiverShape) -> tuple[np.ndarray, np.ndarray]:
+    """Sample the organ's field on a grid of spacing _GRID_SPACING.
 
-    The union of a tube of radius h_edge around the outline lifted onto the mid-surface (the
-    rounded rim) and the slab mid - h_bottom <= y <= mid + h_top, each face of which is cut
-    where it touches the tube; the two meet tangentially, so the surface is smooth (G1).
+    Returns:
+        field: (nx, ny, nz) float64, _LEVEL minus the blurred core indicator (negative inside).
+        origin: (3,) float64, m, position of sample [0, 0, 0].
     """
-    above = y - maps.mid
-    tube = np.hypot(maps.outline_distance, above) - maps.h_edge
-    top = np.maximum(above - maps.h_top, maps.outline_distance - maps.wall_top)
-    bottom = np.maximum(-above - maps.h_bottom, maps.outline_distance - maps.wall_bottom)
-    return np.minimum(tube, np.where(above >= 0.0, top, bottom))
+    h = _GRID_SPACING
+    pad = 2.0 * _BLUR + 2.0 * h
+    reach = shape.lobes[:, 2:4].max(axis=1)
+    lo = np.min(shape.lobes[:, :2] - reach[:, None], axis=0) - pad
+    hi = np.max(shape.lobes[:, :2] + reach[:, None], axis=0) + pad
+    x = np.arange(lo[0], hi[0], h)[:, None]
+    z = np.arange(lo[1], hi[1], h)[None, :]
+    footprint = _footprint_field(shape, x, z)
+    mid = _mid_height(shape, x, z)
+    depth = np.clip(-footprint / _RISE, 0.0, 1.0)
+    ease = 1.0 - (1.0 - depth) ** 3  # 0 at the outline, levels off (C2) at depth _RISE
+    top = ease * _gauss_sum(shape.top_bumps, x, z)
+    bottom = ease * _gauss_sum(shape.bottom_bumps, x, z)
+    y = np.arange(np.min(mid - bottom) - pad, np.max(mid + top) + pad, h)[None, :, None]
+    above = y - mid[:, None, :]
+    core = np.maximum(above - top[:, None, :], -above - bottom[:, None, :])
+    core = np.maximum(core, footprint[:, None, :])  # ~signed distance to the core, m
+    coverage = np.clip(0.5 - core / h, 0.0, 1.0)  # anti-aliased indicator
+    blurred = gaussian_filter(coverage, _BLUR / h, mode="constant", truncate=3.0)
+    return _LEVEL - blurred, np.array([x[0, 0], y[0, 0, 0], z[0, 0]])
 
 
-def _marching_surface(shape: _LiverShape, outline: cKDTree) -> tuple[np.ndarray, np.ndarray]:
+def _marching_surface(field: np.ndarray, origin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Mesh the field's zero set: (V, 3) float64 m and (F, 3) int64, outward."""
     h = _GRID_SPACING
-    reach = _EDGE_BASE + shape.edge_bumps[:, 4].sum() + 2 * h
-    points = outline.data
-    xs = np.arange(points[:, 0].min() - reach, points[:, 0].max() + reach, h)
-    zs = np.arange(points[:, 1].min() - reach, points[:, 1].max() + reach, h)
-    maps = _surface_maps(shape, outline, xs[:, None], zs[None, :])
-    y_lo = np.min(maps.mid - np.maximum(maps.h_bottom, maps.h_edge)) - 2 * h
-    y_hi = np.max(maps.mid + np.maximum(maps.h_top, maps.h_edge)) + 2 * h
-    ys = np.arange(y_lo, y_hi, h)
-    maps_3d = _SurfaceMaps(*(a[:, None, :] for a in vars(maps).values()))
-    field = _liver_field(maps_3d, ys[None, :, None])
     # A positive border guarantees a closed surface.
-    field = np.pad(field, 1, constant_values=h)
+    padded = np.pad(field, 1, constant_values=_LEVEL)
     vertices, faces, _, _ = marching_cubes(
-        field, 0.0, spacing=(h, h, h), gradient_direction="descent", allow_degenerate=False
+        padded, 0.0, spacing=(h, h, h), gradient_direction="descent", allow_degenerate=False
     )
-    origin = np.array([xs[0], ys[0], zs[0]]) - h
-    return vertices.astype(np.float64) + origin, faces.astype(np.int64)
+    return vertices.astype(np.float64) + (origin - h), faces.astype(np.int64)
 
 
 def _taubin_smooth(vertices: np.ndarray, faces: np.ndarray, *, iterations: int) -> np.ndarray:
@@ -328,62 +268,156 @@ def _drop_degenerate(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarra
     return vertices[used], inverse.reshape(faces.shape).astype(np.int64)
 
 
-def _is_closed_manifold(faces: np.ndarray, vertex_count: int) -> bool:
-    """True for a closed, oriented 2-manifold of genus 0 in one piece.
-
-    Every directed edge appears once and its twin once; each vertex's faces form a single fan;
-    the faces are connected; V - E + F = 2.
-    """
+def _half_edge_twins(faces: np.ndarray, vertex_count: int) -> np.ndarray | None:
+    """(3F,) index of each half-edge's opposite half-edge, or None if the mesh is not a closed,
+    consistently oriented edge-manifold. Half-edge ``k * F + f`` runs from corner k of face f
+    to corner k + 1."""
     directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
     key = directed[:, 0] * vertex_count + directed[:, 1]
-    twin = directed[:, 1] * vertex_count + directed[:, 0]
     order = np.argsort(key)
     if np.any(np.diff(key[order]) == 0):
+        return None
+    twin_key = directed[:, 1] * vertex_count + directed[:, 0]
+    slot = np.minimum(np.searchsorted(key[order], twin_key), len(key) - 1)
+    if not np.array_equal(key[order][slot], twin_key):
+        return None
+    return order[slot]
+
+
+def _is_closed_manifold(faces: np.ndarray, vertex_count: int) -> bool:
+    """True for a closed, oriented 2-manifold of genus 0 in one piece using every vertex.
+
+    Each directed edge appears once and its twin once; each vertex's faces form a single fan;
+    the faces are connected; V - E + F = 2.
+    """
+    twin = _half_edge_twins(faces, vertex_count)
+    if twin is None:
         return False
-    slot = np.searchsorted(key[order], twin)
-    slot = np.minimum(slot, len(key) - 1)
-    if not np.array_equal(key[order][slot], twin):
-        return False
-    twin_of = order[slot]  # half-edge index of each half-edge's twin
-    # Around a vertex: the half-edge leaving v in face f is followed (rotating about v) by the
-    # half-edge leaving v in the face across the edge that enters v in f.
-    f_count = len(faces)
-    half = np.arange(3 * f_count)
-    face_of, corner = half % f_count, half // f_count
-    entering = ((corner + 2) % 3) * f_count + face_of
-    next_around = twin_of[entering]
-    fans = scipy.sparse.coo_matrix(
-        (np.ones(len(half)), (half, next_around)), shape=(len(half), len(half))
-    )
-    fan_count = scipy.sparse.csgraph.connected_components(fans, directed=False)[0]
-    face_graph = scipy.sparse.coo_matrix(
-        (np.ones(len(half)), (face_of, twin_of % f_count)), shape=(f_count, f_count)
-    )
-    pieces = scipy.sparse.csgraph.connected_components(face_graph, directed=False)[0]
+    face_count = len(faces)
+    half = np.arange(3 * face_count)
+    face_of, corner = half % face_count, half // face_count
+    # Rotating about a vertex v: from the half-edge leaving v in face f to the half-edge that
+    # leaves v in the face across f's edge entering v.
+    entering = ((corner + 2) % 3) * face_count + face_of
+    ring = scipy.sparse.coo_matrix((np.ones(len(half)), (half, twin[entering])))
+    fans = scipy.sparse.csgraph.connected_components(ring, directed=False)[0]
+    across = scipy.sparse.coo_matrix((np.ones(len(half)), (face_of, twin % face_count)))
+    pieces = scipy.sparse.csgraph.connected_components(across, directed=False)[0]
     used = len(np.unique(faces))
-    euler = used - len(key) // 2 + f_count
-    return fan_count == vertex_count == used and pieces == 1 and euler == 2
+    euler = used - len(half) // 2 + face_count
+    return fans == vertex_count == used and pieces == 1 and euler == 2
 
 
-def _atlas_corner_uvs(
-    shape: _LiverShape, outline: cKDTree, vertices: np.ndarray, faces: np.ndarray
+def _chart_of_faces(faces: np.ndarray, above: np.ndarray) -> np.ndarray:
+    """(F,) bool, True for faces of the upper chart: mean corner height above the mid-surface
+    positive; then every face outside the largest connected piece of its chart changes chart,
+    so each chart is one piece."""
+    upper = above[faces].mean(axis=1) > 0.0
+    face_count = len(faces)
+    twin = _half_edge_twins(faces, int(faces.max()) + 1)
+    neighbour = (twin % face_count).reshape(3, face_count).T  # (F, 3) faces across the edges
+    for side in (True, False):
+        same = (upper[:, None] == side) & (upper[neighbour] == side)
+        rows = np.repeat(np.arange(face_count), 3)[same.ravel()]
+        graph = scipy.sparse.coo_matrix(
+            (np.ones(len(rows)), (rows, neighbour.ravel()[same.ravel()])),
+            shape=(face_count, face_count),
+        )
+        _, piece = scipy.sparse.csgraph.connected_components(graph, directed=False)
+        members = upper == side
+        largest = np.bincount(piece[members]).argmax()
+        upper[members & (piece != largest)] = not side
+    return upper
+
+
+def _conformal_map(
+    vertices: np.ndarray, faces: np.ndarray, pinned: np.ndarray, pinned_uv: np.ndarray
 ) -> np.ndarray:
-    """(F, 3, 2) float64 UVs in [0, 1]: the two-chart atlas of the module docstring."""
-    x, y, z = vertices.T
-    maps = _surface_maps(shape, outline, x, z)
-    above = y - maps.mid
-    # Unfold the bead: a point at angle alpha from the top of the bead moves out to arc length.
-    beyond = np.maximum(maps.outline_distance, 0.0)
-    radius = np.hypot(beyond, above)
-    alpha = np.arctan2(beyond, np.abs(above))
-    _, nearest = outline.query(np.stack([x, z], axis=1))
-    away = np.stack([x, z], axis=1) - outline.data[nearest]
-    away /= np.maximum(np.linalg.norm(away, axis=1, keepdims=True), 1e-12)
-    flat = np.stack([x, z], axis=1) + away * (radius * alpha - beyond)[:, None]
-    lo, hi = flat.min(axis=0), flat.max(axis=0)
-    scale = (0.5 - 2 * _UV_MARGIN) / max(hi[1] - lo[1], 0.5 * (hi[0] - lo[0]))
-    u = 0.5 + scale * (flat[:, 0] - 0.5 * (lo[0] + hi[0]))
-    dv = scale * (flat[:, 1] - 0.5 * (lo[1] + hi[1]))
-    upper = above[faces].mean(axis=1) > 0.0  # chart of each face
-    v = np.where(upper[:, None], 0.75 - dv[faces], 0.25 + dv[faces])
-    return np.stack([u[faces], v], axis=-1)
+    """Least-squares conformal map (LSCM) of a triangle chart with pinned vertices.
+
+    Minimises sum over faces of |sum_j w_j U_j|^2 / area with U = u + iv and w_j the opposite
+    edge of corner j in the face's own plane (zero for an orientation-preserving similarity).
+
+    Args:
+        vertices: (n, 3) float64, m.
+        faces: (m, 3) int64 into ``vertices``, counter-clockwise seen from outside.
+        pinned: (k,) int64 vertex indices, k >= 2, with fixed coordinates ``pinned_uv`` (k, 2).
+
+    Returns:
+        (n, 2) float64 coordinates, counter-clockwise for counter-clockwise faces.
+    """
+    n = len(vertices)
+    p = vertices[faces]
+    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+    normal = np.cross(e1, e2)
+    double_area = np.linalg.norm(normal, axis=1)
+    x_axis = e1 / np.linalg.norm(e1, axis=1, keepdims=True)
+    y_axis = np.cross(normal / double_area[:, None], x_axis)
+    local = np.stack([np.einsum("fkd,fd->fk", p - p[:, :1], a) for a in (x_axis, y_axis)], -1)
+    w = np.roll(local, -2, axis=1) - np.roll(local, -1, axis=1)  # (m, 3, 2) opposite edges
+    w /= np.sqrt(double_area)[:, None, None]
+    rows = np.repeat(np.arange(len(faces)), 3)
+    # Real part: a u - b v; imaginary part: b u + a v (w = a + ib).
+    a, b = w[..., 0].ravel(), w[..., 1].ravel()
+    u_cols, v_cols = faces.ravel(), faces.ravel() + n
+    system = scipy.sparse.coo_matrix(
+        (
+            np.concatenate([a, -b, b, a]),
+            (
+                np.concatenate([rows, rows, rows + len(faces), rows + len(faces)]),
+                np.concatenate([u_cols, v_cols, u_cols, v_cols]),
+            ),
+        ),
+        shape=(2 * len(faces), 2 * n),
+    ).tocsc()
+    known = np.zeros(2 * n, dtype=bool)
+    known[pinned] = known[pinned + n] = True
+    solution = np.zeros(2 * n)
+    solution[pinned], solution[pinned + n] = pinned_uv[:, 0], pinned_uv[:, 1]
+    free = system[:, ~known]
+    rhs = -(system[:, known] @ solution[known])
+    solution[~known] = scipy.sparse.linalg.spsolve((free.T @ free).tocsc(), free.T @ rhs)
+    return np.stack([solution[:n], solution[n:]], axis=1)
+
+
+def _chart_flat(
+    vertices: np.ndarray, chart_faces: np.ndarray, pinned: np.ndarray, pinned_flat: np.ndarray
+) -> np.ndarray:
+    """(V, 2) float64 LSCM coordinates of the vertices of ``chart_faces`` (zero elsewhere)."""
+    used, local_faces = np.unique(chart_faces, return_inverse=True)
+    flat = np.zeros((len(vertices), 2))
+    flat[used] = _conformal_map(
+        vertices[used], local_faces.reshape(-1, 3), np.searchsorted(used, pinned), pinned_flat
+    )
+    return flat
+
+
+def _atlas_corner_uvs(vertices: np.ndarray, faces: np.ndarray, above: np.ndarray) -> np.ndarray:
+    """(F, 3, 2) float64 UVs in [0, 1]: the two-chart atlas of the module docstring.
+
+    Args:
+        vertices: (V, 3) float64, m. faces: (F, 3) int64.
+        above: (V,) float64, m, height of each vertex above the mid-surface.
+    """
+    upper = _chart_of_faces(faces, above)
+    in_upper = np.bincount(faces[upper].ravel(), minlength=len(vertices)) > 0
+    in_lower = np.bincount(faces[~upper].ravel(), minlength=len(vertices)) > 0
+    seam = np.nonzero(in_upper & in_lower)[0]
+    # Upper chart pinned at its rim's extreme points as seen from above, (x, -z): that frame is
+    # counter-clockwise for faces facing up. Lower chart pinned along the whole rim at the
+    # mirror image, (x, z) near the rim, counter-clockwise for faces facing down.
+    ends = seam[[vertices[seam, 0].argmin(), vertices[seam, 0].argmax()]]
+    upper_flat = _chart_flat(vertices, faces[upper], ends, vertices[ends][:, [0, 2]] * (1, -1))
+    lower_flat = _chart_flat(vertices, faces[~upper], seam, upper_flat[seam] * (1, -1))
+    # Both charts in the same frame: the upper one as is, the lower one mirrored back.
+    upper_corners = upper_flat[faces[upper]]
+    lower_corners = lower_flat[faces[~upper]] * (1.0, -1.0)
+    points = np.concatenate([upper_corners.reshape(-1, 2), lower_corners.reshape(-1, 2)])
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    scale = min((1.0 - 2 * _UV_MARGIN) / (hi[0] - lo[0]), (0.5 - 2 * _UV_MARGIN) / (hi[1] - lo[1]))
+    centre = 0.5 * (lo + hi)
+    corner_uvs = np.empty((len(faces), 3, 2))
+    corner_uvs[upper] = (0.5, 0.75) + scale * (upper_corners - centre)
+    mirrored = (lower_corners - centre) * (1.0, -1.0)
+    corner_uvs[~upper] = (0.5, 0.25) + scale * mirrored
+    return corner_uvs

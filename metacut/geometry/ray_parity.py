@@ -30,13 +30,23 @@ class RayParity:
         cells = max(int(np.sqrt(len(faces))), 1)
         self.cell_size = float(max(extent) / cells)
         self.shape = np.maximum(np.ceil(extent / self.cell_size).astype(np.int64), 1)
-        self.cell_start, self.cell_faces = _bucket_triangles(tri, self.lower, self.cell_size, self.shape)
+        self.cell_start, self.cell_faces = _bucket_triangles(
+            tri, self.lower, self.cell_size, self.shape
+        )
 
     def contains(self, points: np.ndarray) -> np.ndarray:
         """(N,) bool: inside the surface (odd number of crossings of the +z ray)."""
         points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
-        return _parity(self.vertices, self.faces, self.cell_start, self.cell_faces, self.lower,
-                       self.cell_size, self.shape, points)
+        return _parity(
+            self.vertices,
+            self.faces,
+            self.cell_start,
+            self.cell_faces,
+            self.lower,
+            self.cell_size,
+            self.shape,
+            points,
+        )
 
 
 def _bucket_triangles(

@@ -31,7 +31,9 @@ def sample_surface(
     return points, face
 
 
-def jittered_grid(lower: np.ndarray, upper: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
+def jittered_grid(
+    lower: np.ndarray, upper: np.ndarray, count: int, rng: np.random.Generator
+) -> np.ndarray:
     """About ``count`` stratified points in a box: one uniform random point per grid cell.
 
     Args:

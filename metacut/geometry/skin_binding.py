@@ -76,7 +76,7 @@ def _visible(
     clear = query.segments_clear(start.reshape(-1, 3), end.reshape(-1, 3)).reshape(cand.shape)
     t = np.array([0.25, 0.5, 0.75])
     probes = start[:, :, None, :] + t[None, None, :, None] * (end - start)[:, :, None, :]
-    inside = query.contains(probes.reshape(-1, 3)).reshape(cand.shape + (3,)).all(axis=2)
+    inside = query.contains(probes.reshape(-1, 3)).reshape((*cand.shape, 3)).all(axis=2)
     return (clear & inside) | (gap < 0.0)
 
 

@@ -39,8 +39,10 @@ def candidate_pairs(
     pairs = pairs[pairs[:, 0] != pairs[:, 1]]
     pairs = np.unique(np.sort(pairs, axis=1), axis=0)
     pairs = pairs[shells[pairs[:, 0]] == shells[pairs[:, 1]]]
-    depth = radii[pairs[:, 0]] + radii[pairs[:, 1]] - np.linalg.norm(
-        centers[pairs[:, 0]] - centers[pairs[:, 1]], axis=1
+    depth = (
+        radii[pairs[:, 0]]
+        + radii[pairs[:, 1]]
+        - np.linalg.norm(centers[pairs[:, 0]] - centers[pairs[:, 1]], axis=1)
     )
     keep = (depth > 0.0) | _is_knn(pairs, near)
     return pairs[keep], depth[keep]
@@ -111,7 +113,50 @@ def build_links(
     pairs, depth = candidate_pairs(centers, radii, shells)
     order = np.lexsort((pairs[:, 1], pairs[:, 0], -depth)).astype(np.int64)
     chosen = _capped_links(pairs, depth, order, len(radii), max_links)
-    return pairs[chosen]
+    return _bridge_components(centers, radii, shells, pairs[chosen])
+
+
+def _bridge_components(
+    centers: np.ndarray, radii: np.ndarray, shells: np.ndarray, links: np.ndarray
+) -> np.ndarray:
+    """Join the link components within each shell by their closest pairs (by surface gap).
+
+    The nearest-neighbour candidates connect almost every packing; groups of spheres far apart
+    inside one shell (thick parts joined by a thin wall) may still be separate, and get the
+    pair of spheres with the smallest gap between them as a link, repeatedly, until each shell is
+    one component.
+    """
+    links = links.copy()
+    while True:
+        graph = coo_matrix(
+            (np.ones(len(links)), (links[:, 0], links[:, 1])), shape=(len(radii), len(radii))
+        )
+        labels = connected_components(graph, directed=False)[1]
+        bridge = _closest_bridge(centers, radii, shells, labels)
+        if bridge is None:
+            return links[np.lexsort((links[:, 1], links[:, 0]))]
+        links = np.vstack([links, bridge])
+
+
+def _closest_bridge(
+    centers: np.ndarray, radii: np.ndarray, shells: np.ndarray, labels: np.ndarray
+) -> np.ndarray | None:
+    """(1, 2) the closest pair joining a smaller component to the rest of its shell, or None."""
+    for shell in np.unique(shells):
+        members = np.flatnonzero(shells == shell)
+        groups, sizes = np.unique(labels[members], return_counts=True)
+        if len(groups) < 2:
+            continue
+        small = members[labels[members] == groups[np.argmin(sizes)]]
+        rest = members[labels[members] != labels[small[0]]]
+        distance, nearest = cKDTree(centers[rest]).query(centers[small], k=min(8, len(rest)))
+        distance = np.asarray(distance).reshape(len(small), -1)
+        nearest = rest[np.asarray(nearest).reshape(len(small), -1)]
+        gap = distance - radii[small][:, None] - radii[nearest]
+        a, b = np.unravel_index(np.argmin(gap), gap.shape)
+        pair = sorted((int(small[a]), int(nearest[a, b])))
+        return np.array([pair], dtype=np.int64)
+    return None
 
 
 def adjacency_csr(links: np.ndarray, sphere_count: int) -> tuple[np.ndarray, np.ndarray]:

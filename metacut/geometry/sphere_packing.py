@@ -120,7 +120,11 @@ def fill_vacancies(
         k_query = min(4 * k, len(all_r))
         _, nearest = tree.query(all_c, k=k_query)
         nearest = np.asarray(nearest).reshape(len(all_r), k_query)
-        gaps = np.linalg.norm(all_c[nearest] - all_c[:, None], axis=2) - all_r[nearest] - all_r[:, None]
+        gaps = (
+            np.linalg.norm(all_c[nearest] - all_c[:, None], axis=2)
+            - all_r[nearest]
+            - all_r[:, None]
+        )
         gaps[nearest == np.arange(len(all_r))[:, None]] = np.inf
         pick = np.argsort(gaps, axis=1, kind="stable")[:, : k - 1]
         partner = np.take_along_axis(nearest, pick, axis=1)
@@ -132,7 +136,9 @@ def fill_vacancies(
         pairs = np.unique(np.stack([s, t], axis=1), axis=0)
         if len(pairs) == 0:
             break
-        mid = gap_midpoint(all_c[pairs[:, 0]], all_r[pairs[:, 0]], all_c[pairs[:, 1]], all_r[pairs[:, 1]])
+        mid = gap_midpoint(
+            all_c[pairs[:, 0]], all_r[pairs[:, 0]], all_c[pairs[:, 1]], all_r[pairs[:, 1]]
+        )
         ok = union_gap(mid, all_c, all_r) > 0.0
         mid = mid[ok]
         ok = query.inside(mid)
@@ -269,7 +275,7 @@ def top_up(
     """Add greedily the candidates that cover most still-uncovered points until ``count`` spheres."""
     if len(radii) >= count:
         return centers, radii
-    offsets, indices = grid.cover(centers, radii)
+    _, indices = grid.cover(centers, radii)
     covered = np.zeros(len(grid.points), dtype=bool)
     covered[indices] = True
     cand_off, cand_idx = grid.cover(candidate_centers, candidate_radii)

@@ -8,8 +8,10 @@ electrostatic attraction, links, masses and skinning weights. Every random choic
 Rules stated (docs/method.md):
 - equivalent radius ``r_eq = (3 V / (4 pi S))^(1/3)`` for S target spheres in volume V;
 - minimum radius ``r_min = 0.25 r_eq``: no candidate, filler or moved sphere is smaller;
-- protrusion tolerance ``delta = min(0.25 mm, 1e-3 × bbox diagonal)``: radii are the inscribed
-  radius plus delta, so no sphere sticks out of the surface by more than delta.
+- protrusion allowance: a sphere's radius is its inscribed radius r plus ``min(delta, 0.05 r)``,
+  ``delta = min(0.25 mm, 1e-3 × bbox diagonal)``, both scaled down at the end if more than 0.6 %
+  of the union would lie outside the organ (thin tubes); so no sphere sticks out by more than
+  0.25 mm, and small spheres by at most a twentieth of their radius.
 """
 
 from __future__ import annotations
@@ -87,7 +89,9 @@ class BuildParameters:
         if not (np.isfinite(self.density) and self.density > 0):
             raise BuildError(f"density must be a positive number of kg/m^3, got {self.density!r}.")
         if not 0.0 < self.min_radius_factor < 1.0:
-            raise BuildError(f"min_radius_factor must be in (0, 1), got {self.min_radius_factor!r}.")
+            raise BuildError(
+                f"min_radius_factor must be in (0, 1), got {self.min_radius_factor!r}."
+            )
         if self.protrusion_m is not None and not (0.0 <= self.protrusion_m < 0.01):
             raise BuildError(f"protrusion_m must be in [0, 0.01) m, got {self.protrusion_m!r}.")
         if not 1 <= self.max_links <= 64:
@@ -97,11 +101,63 @@ class BuildParameters:
         return self
 
 
+@dataclass(frozen=True)
+class _Allowance:
+    """Radius allowance beyond the inscribed radius r: ``min(delta, fraction × r)``, m."""
+
+    delta: float
+    fraction: float = 0.05
+
+    def add(self, inscribed: np.ndarray) -> np.ndarray:
+        return inscribed + np.minimum(self.delta, self.fraction * inscribed)
+
+    def remove(self, radii: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`add`."""
+        if self.delta == 0.0:
+            return radii
+        large = radii - self.delta >= self.delta / self.fraction
+        return np.where(large, radii - self.delta, radii / (1.0 + self.fraction))
+
+
+OUTSIDE_BUDGET = 0.006
+"""Largest fraction of the spheres' union that the allowance may put outside the organ."""
+
+
+def _fit_allowance(
+    allowance: _Allowance,
+    centers: np.ndarray,
+    inscribed: np.ndarray,
+    box_points: np.ndarray,
+    box_inside: np.ndarray,
+) -> _Allowance:
+    """Shrink the allowance until the union sticks out of the organ by at most OUTSIDE_BUDGET.
+
+    Thin tubes touch their spheres along whole rings, so the allowance that puts 0.2 % of a
+    liver's union outside puts over 1 % of a vessel tree's there. Measured on the build's own
+    samples (``box_points`` uniform over the bounding box, ``box_inside`` their inside flags);
+    each step scales the allowance by the square root of budget / measured.
+    """
+    grid = PointGrid(box_points[~box_inside], float(np.median(inscribed)))
+    inside_grid = PointGrid(box_points[box_inside], float(np.median(inscribed)))
+    for _ in range(4):
+        radii = allowance.add(inscribed)
+        beyond = len(np.unique(grid.cover(centers, radii)[1]))
+        within = len(np.unique(inside_grid.cover(centers, radii)[1]))
+        fraction = beyond / max(beyond + within, 1)
+        if fraction <= OUTSIDE_BUDGET:
+            break
+        scale = float(np.sqrt(OUTSIDE_BUDGET / fraction))
+        allowance = _Allowance(allowance.delta * scale, allowance.fraction * scale)
+    return allowance
+
+
 class _Progress:
     """One tqdm bar over the build stages (silent when quiet)."""
 
     def __init__(self, quiet: bool, name: str) -> None:
-        self.bar = tqdm(total=len(STAGES), desc=f"build {name}", unit="stage", disable=quiet, leave=True)
+        self.bar = tqdm(
+            total=len(STAGES), desc=f"build {name}", unit="stage", disable=quiet, leave=True
+        )
 
     @contextmanager
     def stage(self, label: str) -> Iterator[None]:
@@ -141,11 +197,13 @@ def _build(surface: SurfaceMesh, p: BuildParameters, progress: _Progress) -> Org
     query = SurfaceQuery(surface.vertices, surface.faces)
     volume = surface.volume()
     if not volume > 0.0:
-        raise BuildError(f"{surface.name}: enclosed volume is {volume} m^3; need a closed, outward surface.")
+        raise BuildError(
+            f"{surface.name}: enclosed volume is {volume} m^3; need a closed, outward surface."
+        )
     diagonal = surface.bbox_diagonal()
     r_eq = (3.0 * volume / (4.0 * np.pi * p.spheres)) ** (1.0 / 3.0)
-    r_min = p.min_radius_factor * r_eq
     delta = min(2.5e-4, 1e-3 * diagonal) if p.protrusion_m is None else p.protrusion_m
+    allowance = _Allowance(delta)
     face_shell = shell_ids(surface.faces)
 
     with progress.stage("sampling"):
@@ -153,13 +211,18 @@ def _build(surface: SurfaceMesh, p: BuildParameters, progress: _Progress) -> Org
         box_fraction = volume / float(np.prod(upper - lower))
         interior_target = int(np.clip(120 * p.spheres, 30_000, 150_000))
         grid_points = jittered_grid(lower, upper, int(interior_target / box_fraction), rng)
-        interior = grid_points[query.contains(grid_points)]
+        grid_inside = query.contains(grid_points)
+        interior = grid_points[grid_inside]
         if len(interior) < 100:
             raise BuildError(
                 f"{surface.name}: only {len(interior)} of {len(grid_points)} sample points fall inside "
                 "the surface; is it closed and oriented outward?"
             )
-        boundary = _boundary_points(surface, query, len(interior) // BOUNDARY_SHARE, 0.5 * r_min, rng)
+        depth = float(np.median(query.distance(interior[:: max(len(interior) // 4000, 1)])))
+        r_min = min(p.min_radius_factor * r_eq, 0.5 * depth)
+        boundary = _boundary_points(
+            surface, query, len(interior) // BOUNDARY_SHARE, 0.5 * r_min, rng
+        )
         grid = PointGrid(np.vstack([interior, boundary]), 0.5 * r_eq)
     with progress.stage("medial spheres"):
         cand_c, cand_r = medial_candidates(
@@ -170,30 +233,39 @@ def _build(surface: SurfaceMesh, p: BuildParameters, progress: _Progress) -> Org
             refine_tolerance=2e-3 * diagonal,
         )
         if len(cand_r) == 0:
-            raise BuildError(
-                f"{surface.name}: no medial sphere of radius ≥ {r_min:.3g} m fits inside; the organ is "
-                f"too thin for {p.spheres} spheres — ask for more spheres or check the units (--scale)."
-            )
-        cand_r = cand_r + delta
+            raise _too_thin(surface, query, interior, r_min, p.spheres)
+        cand_r = allowance.add(cand_r)
     with progress.stage("selection"):
         offsets, indices = grid.cover(cand_c, cand_r)
-        chosen = sphere_packing.select_cover(offsets, indices, np.zeros(len(grid.points), bool), p.spheres)
+        chosen = sphere_packing.select_cover(
+            offsets, indices, np.zeros(len(grid.points), bool), p.spheres
+        )
         centers, radii = cand_c[chosen], cand_r[chosen]
     with progress.stage("radius fit"):
-        radii = np.minimum(radii, sphere_packing.fit_radii(centers, query) + delta)
+        radii = np.minimum(radii, allowance.add(sphere_packing.fit_radii(centers, query)))
     with progress.stage("filling"):
-        fill_c, fill_r = sphere_packing.fill_vacancies(centers, radii - delta, query, min_radius=r_min)
-        centers, radii = np.vstack([centers, fill_c]), np.concatenate([radii, fill_r + delta])
+        fill_c, fill_r = sphere_packing.fill_vacancies(
+            centers, allowance.remove(radii), query, min_radius=r_min
+        )
+        centers = np.vstack([centers, fill_c])
+        radii = np.concatenate([radii, allowance.add(fill_r)])
     with progress.stage("merging"):
-        centers, radii = sphere_packing.merge_close(centers, radii - delta, query)
-        radii = radii + delta
+        centers, radii = sphere_packing.merge_close(centers, allowance.remove(radii), query)
+        radii = allowance.add(radii)
         centers, radii = sphere_packing.trim_to_count(centers, radii, grid, p.spheres)
         centers, radii = sphere_packing.top_up(centers, radii, cand_c, cand_r, grid, p.spheres)
     with progress.stage("attraction"):
         centers, radii = sphere_packing.attract(
-            centers, radii - delta, query, grid, step=0.5 * r_min, reach=r_eq, min_radius=r_min
+            centers,
+            allowance.remove(radii),
+            query,
+            grid,
+            step=0.5 * r_min,
+            reach=r_eq,
+            min_radius=r_min,
         )
-        radii = radii + delta
+        allowance = _fit_allowance(allowance, centers, radii, grid_points, grid_inside)
+        radii = allowance.add(radii)
         centers, radii = _canonical_order(centers, radii)
     shells = face_shell[query.closest(centers)[1]].astype(np.int64)
     with progress.stage("links"):
@@ -210,7 +282,15 @@ def _build(surface: SurfaceMesh, p: BuildParameters, progress: _Progress) -> Org
     with progress.stage("quality"):
         quality = packing_quality(query, centers, radii)
     build: dict[str, Any] = asdict(p)
-    build.update({"min_radius_m": r_min, "protrusion_allowance_m": delta, "equivalent_radius_m": r_eq})
+    build.update(
+        {
+            "min_radius_m": r_min,
+            "protrusion_allowance_m": allowance.delta,
+            "equivalent_radius_m": r_eq,
+            "median_depth_m": depth,
+            "warnings": _warnings(quality, shells, face_shell, volume, depth, p.spheres),
+        }
+    )
     return Organ(
         surface=surface,
         sphere_centers=centers,
@@ -228,6 +308,51 @@ def _build(surface: SurfaceMesh, p: BuildParameters, progress: _Progress) -> Org
         seed=int(p.seed),
         build=build,
         quality=quality,
+    )
+
+
+COVERAGE_WARNING = 0.9
+"""Below this coverage the build warns that the organ needs more spheres."""
+
+
+def _warnings(
+    quality: dict[str, float],
+    sphere_shells: np.ndarray,
+    face_shell: np.ndarray,
+    volume: float,
+    depth: float,
+    spheres: int,
+) -> list[str]:
+    """What the user should know about a finished build, one sentence each."""
+    warnings = []
+    if quality["coverage"] < COVERAGE_WARNING:
+        half_thickness = 2.0 * depth
+        needed = int(np.ceil(volume / (2.0 * half_thickness**3)))
+        warnings.append(
+            f"coverage is only {quality['coverage']:.3f}: the organ is thin (typical thickness "
+            f"{2e3 * half_thickness:.3g} mm) for {spheres} spheres; about {max(needed, spheres + 1)} "
+            "spheres would fill it (--spheres)."
+        )
+    empty = sorted(set(np.unique(face_shell).tolist()) - set(np.unique(sphere_shells).tolist()))
+    if empty:
+        warnings.append(
+            f"shell(s) {empty} hold no sphere (smaller than the minimum radius): they are shown but "
+            "follow the nearest spheres instead of being simulated."
+        )
+    return warnings
+
+
+def _too_thin(
+    surface: SurfaceMesh, query: SurfaceQuery, interior: np.ndarray, r_min: float, spheres: int
+) -> BuildError:
+    """The error for an organ with no medial ball as large as the minimum radius."""
+    half_thickness = float(query.distance(interior[:: max(len(interior) // 5000, 1)]).max())
+    needed = int(np.ceil(spheres * (r_min / max(half_thickness, 1e-12)) ** 3))
+    return BuildError(
+        f"{surface.name}: the organ is at most {2e3 * half_thickness:.3g} mm thick, too thin for "
+        f"{spheres} spheres (minimum radius {1e3 * r_min:.3g} mm = 0.25 × the radius of a ball of "
+        f"volume V/{spheres}); a thin shell or membrane needs about {needed} spheres "
+        f"(--spheres {needed}), or check the units (--scale / --units)."
     )
 
 

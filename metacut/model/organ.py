@@ -158,9 +158,13 @@ def load_organ(path: str | os.PathLike) -> Organ:
     from metacut.io.organ_file import read_organ_file
 
     header, arrays = read_organ_file(path)
-    missing = [name for name in ("surface_vertices", "surface_faces", *ORGAN_ARRAYS) if name not in arrays]
+    missing = [
+        name for name in ("surface_vertices", "surface_faces", *ORGAN_ARRAYS) if name not in arrays
+    ]
     if missing:
-        raise OrganFileError(f"{path}: organ file lacks arrays {missing}; rebuild it with `metacut build`.")
+        raise OrganFileError(
+            f"{path}: organ file lacks arrays {missing}; rebuild it with `metacut build`."
+        )
     surface = SurfaceMesh(
         vertices=arrays["surface_vertices"],
         faces=arrays["surface_faces"],

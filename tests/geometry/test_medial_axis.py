@@ -28,7 +28,10 @@ def test_ball_candidates_peak_at_the_centre_with_the_ball_radius():
     mesh = trimesh.creation.icosphere(subdivisions=4, radius=0.05)
     query = SurfaceQuery(np.asarray(mesh.vertices), np.asarray(mesh.faces, dtype=np.int64))
     centers, radii = medial_candidates(
-        query, sample_count=4000, min_radius=0.005, rng=np.random.default_rng(0),
+        query,
+        sample_count=4000,
+        min_radius=0.005,
+        rng=np.random.default_rng(0),
         refine_tolerance=1e-4,
     )
     # the medial axis of a ball is its centre; the largest inscribed ball is the ball itself
@@ -43,7 +46,10 @@ def test_box_candidates_lie_on_the_medial_sheet():
     mesh = trimesh.creation.box((0.2, 0.1, 0.02)).subdivide().subdivide()
     query = SurfaceQuery(np.asarray(mesh.vertices), np.asarray(mesh.faces, dtype=np.int64))
     centers, radii = medial_candidates(
-        query, sample_count=6000, min_radius=0.008, rng=np.random.default_rng(0),
+        query,
+        sample_count=6000,
+        min_radius=0.008,
+        rng=np.random.default_rng(0),
         refine_tolerance=1e-4,
     )
     assert len(radii) > 50

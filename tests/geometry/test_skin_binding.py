@@ -64,7 +64,7 @@ def u_shaped_mesh() -> trimesh.Trimesh:
     base = (np.abs(X) < 0.022) & (Y > -0.06) & (Y < -0.04)
     solid = ((prongs | base) & (np.abs(Z) < 0.01)).astype(np.float64)
     verts, faces, _, _ = marching_cubes(solid, 0.5, spacing=(h, h, h))
-    mesh = trimesh.Trimesh(verts + [x[0], y[0], z[0]], faces[:, ::-1], process=True)
+    mesh = trimesh.Trimesh(verts + np.array([x[0], y[0], z[0]]), faces[:, ::-1], process=True)
     if mesh.volume < 0:
         mesh.invert()
     return mesh
@@ -76,7 +76,9 @@ def test_vertices_do_not_bind_across_a_thin_gap():
     # to that sphere crosses the slot (outside the organ), so it must not bind to it.
     u_shape = u_shaped_mesh()
     query = SurfaceQuery(np.asarray(u_shape.vertices), np.asarray(u_shape.faces, dtype=np.int64))
-    centers = np.array([[-0.012, 0.03, 0.0], [0.012, 0.03, 0.0], [-0.012, -0.03, 0.0], [0.012, -0.03, 0.0]])
+    centers = np.array(
+        [[-0.012, 0.03, 0.0], [0.012, 0.03, 0.0], [-0.012, -0.03, 0.0], [0.012, -0.03, 0.0]]
+    )
     radii = np.full(4, 0.0095)
     vertex = np.array([[-0.00255, 0.0303, 0.0007]])  # on the left prong's inner face (x = -2.5 mm)
     idx, w = bind_skin(vertex, centers, radii, query, max_spheres=4)

@@ -64,3 +64,18 @@ def test_csr_and_laplacian_of_a_square():
     np.testing.assert_allclose(lap[4], [0.0, 0.0, 1.0])
     # corner 0: neighbours 1, 3, 4 -> mean (0.5, 0.5, 1/3)
     np.testing.assert_allclose(lap[0], [-0.5, -0.5, -1.0 / 3.0])
+
+
+def test_far_apart_clusters_of_one_shell_are_bridged():
+    # two tight clusters 1 m apart: every sphere's nearest neighbours are in its own cluster, so
+    # only the bridging step can join them, with the closest pair across
+    rng = np.random.default_rng(1)
+    first = rng.random((12, 3)) * 0.1
+    second = rng.random((12, 3)) * 0.1 + [1.0, 0.0, 0.0]
+    centers = np.vstack([first, second])
+    links = build_links(centers, np.full(24, 0.05), np.zeros(24, dtype=np.int64))
+    assert component_count(links, 24) == 1
+    across = links[(links[:, 0] < 12) & (links[:, 1] >= 12)]
+    assert len(across) == 1
+    a, b = across[0]
+    assert a == np.argmax(first[:, 0]) and b == 12 + np.argmin(second[:, 0])

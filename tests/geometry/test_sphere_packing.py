@@ -55,16 +55,17 @@ def test_merge_reproduces_pan_eq3(box_query):
     np.testing.assert_allclose(c, [[0.002, 0.0, 0.0]], atol=1e-15)
     np.testing.assert_allclose(r, [0.03])
     # near the wall D(c_mid) binds: c_mid = (0.07, 0.03, 0), D = 0.02 < max(r) = 0.03
-    c, r = sp.merge_close(np.array([[0.068, 0.03, 0.0], [0.072, 0.03, 0.0]]), np.array([0.02, 0.03]),
-                          box_query)
+    c, r = sp.merge_close(
+        np.array([[0.068, 0.03, 0.0], [0.072, 0.03, 0.0]]), np.array([0.02, 0.03]), box_query
+    )
     np.testing.assert_allclose(r, [0.02], rtol=1e-9)
 
 
 def test_merge_leaves_pairs_below_the_overlap_threshold(box_query):
     centers = np.array([[0.0, 0.0, 0.0], [0.02, 0.0, 0.0]])
-    c, r = sp.merge_close(centers, np.array([0.03, 0.03]), box_query)  # d = 0.67 r > 0.5 r
+    _, r = sp.merge_close(centers, np.array([0.03, 0.03]), box_query)  # d = 0.67 r > 0.5 r
     assert len(r) == 2
-    c, r = sp.merge_close(centers, np.array([0.03, 0.03]), box_query, overlap=1.0)  # Pan's rule
+    _, r = sp.merge_close(centers, np.array([0.03, 0.03]), box_query, overlap=1.0)  # Pan's rule
     assert len(r) == 1
 
 
@@ -86,7 +87,7 @@ def test_trim_drops_the_redundant_sphere_first():
     grid = PointGrid(points, 0.1)
     centers = np.array([[0.3, 0.5, 0.5], [0.7, 0.5, 0.5], [0.5, 0.5, 0.5]])
     radii = np.array([0.3, 0.3, 0.1])  # the third lies inside the union of the first two
-    c, r = sp.trim_to_count(centers, radii, grid, 2)
+    _, r = sp.trim_to_count(centers, radii, grid, 2)
     np.testing.assert_array_equal(r, [0.3, 0.3])
 
 

@@ -14,7 +14,6 @@ from PIL import Image
 from metacut.errors import MetacutError
 from metacut.io.export import read_sph, write_sph, write_surface_obj
 from metacut.io.surface_mesh import SurfaceMesh
-
 from tests.conftest import SHARED_DATA
 
 LIVER_SPH = SHARED_DATA / "sofa" / "liver.sph"

@@ -92,7 +92,9 @@ def test_sofa_liver_reaches_the_targets(liver):
 
 
 def test_mass_is_density_times_volume(liver):
-    np.testing.assert_allclose(liver.sphere_masses.sum(), 1060.0 * liver.surface.volume(), rtol=1e-12)
+    np.testing.assert_allclose(
+        liver.sphere_masses.sum(), 1060.0 * liver.surface.volume(), rtol=1e-12
+    )
     assert np.all(liver.sphere_masses > 0.0)
 
 
@@ -102,14 +104,21 @@ def test_graph_is_connected_capped_and_consistent(liver):
     degree = np.bincount(links.ravel(), minlength=liver.sphere_count)
     assert degree.min() >= 1 and degree.max() <= 9
     np.testing.assert_array_equal(np.diff(liver.sphere_neighbor_offsets), degree)
-    lengths = np.linalg.norm(liver.sphere_centers[links[:, 0]] - liver.sphere_centers[links[:, 1]], axis=1)
+    lengths = np.linalg.norm(
+        liver.sphere_centers[links[:, 0]] - liver.sphere_centers[links[:, 1]], axis=1
+    )
     np.testing.assert_array_equal(liver.link_rest_lengths, lengths)
 
 
 def test_liver_skin_binding_reproduces_the_rest_surface(liver):
     np.testing.assert_allclose(liver.skin_weights.sum(axis=1), 1.0, atol=1e-14)
-    rest = blend_skin(liver.skin_sphere_indices, liver.skin_weights, liver.surface.vertices,
-                      liver.sphere_centers, liver.sphere_centers)
+    rest = blend_skin(
+        liver.skin_sphere_indices,
+        liver.skin_weights,
+        liver.surface.vertices,
+        liver.sphere_centers,
+        liver.sphere_centers,
+    )
     np.testing.assert_allclose(rest, liver.surface.vertices, rtol=0, atol=1e-15)
 
 

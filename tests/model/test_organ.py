@@ -79,7 +79,7 @@ def test_inconsistent_arrays_give_an_organ_file_error(organ, tmp_path):
     header, arrays = read_organ_file(path)
     arrays["sphere_radii"] = arrays["sphere_radii"][:-1]
     write_organ_file(path, header, arrays)
-    with pytest.raises(OrganFileError, match="sphere_radii|inconsistent"):
+    with pytest.raises(OrganFileError, match=r"sphere_radii|inconsistent"):
         load_organ(path)
 
 
