@@ -171,3 +171,22 @@ def test_bad_parameters_are_refused_with_the_value(options, message):
     with pytest.raises(BuildError) as error:
         build_organ(ball, **options)
     assert message in str(error.value)
+
+
+def test_a_thin_slab_builds_and_warns_how_many_spheres_it_needs(shared_data):
+    organ = build_organ(shared_data / "sofa_env/tissue_retraction/tissue_surface.obj", spheres=300)
+    report = organ.report()
+    assert report["coverage"] < 0.9
+    (warning,) = organ.build["warnings"]
+    assert warning.startswith(f"coverage is only {report['coverage']:.3f}: the organ is thin")
+    assert "spheres would fill it (--spheres)" in warning
+
+
+def test_a_shell_too_small_for_any_sphere_is_reported():
+    organ_box = trimesh.creation.box((0.08, 0.05, 0.05))
+    speck = trimesh.creation.box((1e-4, 1e-4, 1e-4))
+    speck.apply_translation([0.1, 0.0, 0.0])
+    organ = build_organ(surface_of(trimesh.util.concatenate([organ_box, speck]), "speck"), spheres=60)
+    assert organ.report()["components"] == 1
+    assert any("hold no sphere" in w for w in organ.build["warnings"])
+    np.testing.assert_allclose(organ.skin_weights.sum(axis=1), 1.0)
