@@ -218,7 +218,8 @@ def _build(surface: SurfaceMesh, p: BuildParameters, progress: _Progress) -> Org
                 f"{surface.name}: only {len(interior)} of {len(grid_points)} sample points fall inside "
                 "the surface; is it closed and oriented outward?"
             )
-        depth = float(np.median(query.distance(interior[:: max(len(interior) // 4000, 1)])))
+        probe = interior[rng.choice(len(interior), size=min(len(interior), 4000), replace=False)]
+        depth = float(np.median(query.distance(probe)))
         r_min = min(p.min_radius_factor * r_eq, 0.5 * depth)
         boundary = _boundary_points(
             surface, query, len(interior) // BOUNDARY_SHARE, 0.5 * r_min, rng
@@ -233,7 +234,7 @@ def _build(surface: SurfaceMesh, p: BuildParameters, progress: _Progress) -> Org
             refine_tolerance=2e-3 * diagonal,
         )
         if len(cand_r) == 0:
-            raise _too_thin(surface, query, interior, r_min, p.spheres)
+            raise _too_thin(surface, query, probe, r_min, p.spheres)
         cand_r = allowance.add(cand_r)
     with progress.stage("selection"):
         offsets, indices = grid.cover(cand_c, cand_r)
@@ -346,7 +347,7 @@ def _too_thin(
     surface: SurfaceMesh, query: SurfaceQuery, interior: np.ndarray, r_min: float, spheres: int
 ) -> BuildError:
     """The error for an organ with no medial ball as large as the minimum radius."""
-    half_thickness = float(query.distance(interior[:: max(len(interior) // 5000, 1)]).max())
+    half_thickness = float(query.distance(interior).max())
     needed = int(np.ceil(spheres * (r_min / max(half_thickness, 1e-12)) ** 3))
     return BuildError(
         f"{surface.name}: the organ is at most {2e3 * half_thickness:.3g} mm thick, too thin for "
@@ -359,17 +360,28 @@ def _too_thin(
 def _boundary_points(
     surface: SurfaceMesh, query: SurfaceQuery, count: int, depth: float, rng: np.random.Generator
 ) -> np.ndarray:
-    """Surface samples moved ``depth`` inward along their face normal (those still inside).
+    """Surface points moved ``depth`` inward (those still inside): ``count`` area-uniform samples
+    along their face normal, and every mesh vertex along its area-weighted normal.
 
     Added to the interior points that the cover counts, they make the selection fit the boundary:
-    a thin rim, a corner or an edge is only covered by a sphere that reaches within ``depth`` of
-    the surface there.
+    a thin rim, an edge or a corner is only covered by a sphere that reaches within ``depth`` of
+    the surface there. The vertices bring the corners and ridges, which random samples miss.
     """
     points, face = sample_surface(surface.vertices, surface.faces, count, rng)
-    v0, v1, v2 = (surface.vertices[surface.faces[face, k]] for k in range(3))
-    normal = np.cross(v1 - v0, v2 - v0)
-    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
-    points = points - depth * normal
+    face_normals = np.cross(
+        surface.vertices[surface.faces[:, 1]] - surface.vertices[surface.faces[:, 0]],
+        surface.vertices[surface.faces[:, 2]] - surface.vertices[surface.faces[:, 0]],
+    )
+    vertex_normals = np.zeros_like(surface.vertices)
+    for k in range(3):
+        np.add.at(vertex_normals, surface.faces[:, k], face_normals)
+    unit_faces = face_normals / np.linalg.norm(face_normals, axis=1, keepdims=True)
+    unit_vertices = vertex_normals / np.maximum(
+        np.linalg.norm(vertex_normals, axis=1, keepdims=True), 1e-300
+    )
+    points = np.vstack(
+        [points - depth * unit_faces[face], surface.vertices - depth * unit_vertices]
+    )
     return points[query.contains(points)]
 
 

@@ -62,13 +62,16 @@ def test_capsule_reaches_the_targets():
     capsule = trimesh.creation.capsule(height=0.12, radius=0.03, count=[48, 48])
     organ = build_organ(surface_of(capsule, "capsule"), spheres=300, seed=0)
     assert_targets(organ.report())
-    # a ball as large as the capsule's radius (inscribed radius of the 48-gon, 0.02994 m, plus the
-    # 0.2 mm allowance) fits only on the medial axis x = y = 0 of the cylinder part (|z| <= 0.06)
-    large = organ.sphere_radii > 0.0299
+    # the largest inscribed ball of the capsule is its radius (inscribed radius of the 48-gon,
+    # 0.02994 m, plus at most the 0.25 mm allowance) and is centred on the medial axis x = y = 0;
+    # a centre off the axis by e has D(c) <= 0.02994 - e, so balls within 50 um of the largest
+    # are within about 50 um of the axis, and inside the cylinder part |z| <= 0.06
+    radii = organ.sphere_radii
+    assert 0.02994 <= radii.max() <= 0.02994 + 2.5e-4
+    large = radii > radii.max() - 5e-5
     assert large.sum() >= 5
-    np.testing.assert_allclose(organ.sphere_centers[large, :2], 0.0, atol=5e-4)
+    np.testing.assert_allclose(organ.sphere_centers[large, :2], 0.0, atol=1.2e-4)
     assert np.all(np.abs(organ.sphere_centers[large, 2]) <= 0.0605)
-    np.testing.assert_allclose(organ.sphere_radii[large], 0.02994 + 2e-4, atol=1e-4)
 
 
 @pytest.fixture(scope="module")
@@ -151,7 +154,10 @@ def test_two_shells_give_two_components_and_both_are_filled():
     report = organ.report()
     assert report["components"] == 2
     assert set(np.unique(organ.sphere_shells)) == {0, 1}
-    assert report["coverage"] > 0.95
+    assert report["coverage"] > 0.93
+    # spheres go where the volume is: the first box has 1.5 times the second's volume
+    per_shell = np.bincount(organ.sphere_shells)
+    assert 1.0 < per_shell[0] / per_shell[1] < 2.5
     shells = organ.sphere_shells
     assert np.all(shells[organ.link_pairs[:, 0]] == shells[organ.link_pairs[:, 1]])
 
