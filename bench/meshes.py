@@ -28,13 +28,35 @@ CLOSED_MESHES = (
     ("sofa_env/tissue_retraction/tissue_surface.obj", {"units": "m"}),
     ("sofa_env/grasp_lift_touch/gallbladder_visual.stl", {"units": "mm"}),
     ("sofa_env/grasp_lift_touch/gallbladder_collision.stl", {"units": "mm"}),
-    *((f"sofa_env/OpenHELP/{name}.stl", {"units": "mm"}) for name in (
-        "Bladder_half", "Duodenum", "Heart", "Kidney_left", "Kidney_right", "Liver", "Pancreas",
-        "Rectum_Lumen", "Spleen", "Stomach")),
+    *(
+        (f"sofa_env/OpenHELP/{name}.stl", {"units": "mm"})
+        for name in (
+            "Bladder_half",
+            "Duodenum",
+            "Heart",
+            "Kidney_left",
+            "Kidney_right",
+            "Liver",
+            "Pancreas",
+            "Rectum_Lumen",
+            "Spleen",
+            "Stomach",
+        )
+    ),
 )
 
-KEYS = ("spheres", "coverage", "outside_fraction", "protrusion_max_m", "surface_gap_mean_rel",
-        "surface_gap_max_rel", "radius_min_m", "links_per_sphere_max", "components", "build_seconds")
+KEYS = (
+    "spheres",
+    "coverage",
+    "outside_fraction",
+    "protrusion_max_m",
+    "surface_gap_mean_rel",
+    "surface_gap_max_rel",
+    "radius_min_m",
+    "links_per_sphere_max",
+    "components",
+    "build_seconds",
+)
 
 
 def main() -> None:

@@ -7,7 +7,9 @@ electrostatic attraction, links, masses and skinning weights. Every random choic
 
 Rules stated (docs/method.md):
 - equivalent radius ``r_eq = (3 V / (4 pi S))^(1/3)`` for S target spheres in volume V;
-- minimum radius ``r_min = 0.25 r_eq``: no candidate, filler or moved sphere is smaller;
+- minimum radius ``r_min = min(0.25 r_eq, 0.5 d_med)``, ``d_med`` the median depth of interior
+  points below the surface (binds only for thin walls): no candidate, filler or moved sphere is
+  smaller;
 - protrusion allowance: a sphere's radius is its inscribed radius r plus ``min(delta, 0.05 r)``,
   ``delta = min(0.25 mm, 1e-3 × bbox diagonal)``, both scaled down at the end if more than 0.6 %
   of the union would lie outside the organ (thin tubes); so no sphere sticks out by more than
@@ -20,7 +22,7 @@ import os
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -41,7 +43,7 @@ from metacut.model.organ import Organ
 from metacut.model.quality import packing_quality
 
 BOUNDARY_SHARE = 4
-"""One boundary point (a surface sample 0.5 r_min inside) per this many interior points."""
+"""One random boundary point (a surface sample 0.5 r_min inside) per this many interior points."""
 
 STAGES = (
     "sampling",
@@ -392,8 +394,6 @@ def _canonical_order(centers: np.ndarray, radii: np.ndarray) -> tuple[np.ndarray
 
 
 def _with_seconds(organ: Organ, seconds: float) -> Organ:
-    from dataclasses import replace
-
     return replace(organ, build_seconds=seconds)
 
 

@@ -192,7 +192,9 @@ def test_a_shell_too_small_for_any_sphere_is_reported():
     organ_box = trimesh.creation.box((0.08, 0.05, 0.05))
     speck = trimesh.creation.box((1e-4, 1e-4, 1e-4))
     speck.apply_translation([0.1, 0.0, 0.0])
-    organ = build_organ(surface_of(trimesh.util.concatenate([organ_box, speck]), "speck"), spheres=60)
+    organ = build_organ(
+        surface_of(trimesh.util.concatenate([organ_box, speck]), "speck"), spheres=60
+    )
     assert organ.report()["components"] == 1
     assert any("hold no sphere" in w for w in organ.build["warnings"])
     np.testing.assert_allclose(organ.skin_weights.sum(axis=1), 1.0)
