@@ -45,8 +45,12 @@ def _parser() -> argparse.ArgumentParser:
     build = sub.add_parser(
         "build", help="build an organ model (metaballs) from a closed surface mesh"
     )
-    build.add_argument("mesh", nargs="?", help="OBJ, PLY, STL or OFF file (omit for --default)")
-    build.add_argument("--default", action="store_true", help="build the built-in procedural organ")
+    build.add_argument(
+        "mesh", nargs="?", help="OBJ, PLY, STL or OFF file (omitted: the built-in organ)"
+    )
+    build.add_argument(
+        "--default", action="store_true", help="build the built-in procedural organ (the default)"
+    )
     build.add_argument("--texture", help="texture image (overrides the mesh's material)")
     group = build.add_mutually_exclusive_group()
     group.add_argument(
@@ -85,10 +89,10 @@ def _parser() -> argparse.ArgumentParser:
 def _cmd_build(args: argparse.Namespace) -> None:
     from metacut.model.builder import build_organ
 
-    if args.default == (args.mesh is not None):
-        raise MetacutError("give either a mesh file or --default (not both, not neither).")
+    if args.default and args.mesh is not None:
+        raise MetacutError(f"give either a mesh file or --default, not both (got {args.mesh}).")
     organ = build_organ(
-        None if args.default else args.mesh,
+        args.mesh,
         texture=args.texture,
         scale=args.scale,
         units=args.units,

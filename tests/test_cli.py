@@ -54,7 +54,7 @@ def test_build_inspect_export_on_the_sofa_liver(shared_data, tmp_path, capsys):
     ("argv", "message"),
     [
         (["build", "missing.obj", "-o", "x.organ"], "missing.obj: no such file"),
-        (["build", "-o", "x.organ"], "give either a mesh file or --default"),
+        (["build", "liver.obj", "--default", "-o", "x.organ"], "not both (got liver.obj)"),
         (["inspect", "missing.organ"], "missing.organ"),
         (["export", "missing.organ"], "nothing to export"),
     ],

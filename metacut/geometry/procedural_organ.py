@@ -63,6 +63,7 @@ _BOTTOM_BUMPS = np.array(
         [0.048, -0.028, 0.014, 0.012, -0.008],  # gallbladder fossa on the right lobe
     ]
 )
+_CORE_BASE = 0.003  # core half-thickness added everywhere inside the outline, m
 _RISE = 0.024  # depth inside the outline at which the core reaches full thickness, m
 _BLUR = 0.005  # standard deviation of the Gaussian blur of the core, m
 _LEVEL = 0.3  # iso-level of the blurred core indicator (0.5 would keep flat faces in place)
@@ -202,8 +203,8 @@ def _liver_field(shape: _LiverShape) -> tuple[np.ndarray, np.ndarray]:
     mid = _mid_height(shape, x, z)
     depth = np.clip(-footprint / _RISE, 0.0, 1.0)
     ease = 1.0 - (1.0 - depth) ** 3  # 0 at the outline, levels off (C2) at depth _RISE
-    top = ease * _gauss_sum(shape.top_bumps, x, z)
-    bottom = ease * _gauss_sum(shape.bottom_bumps, x, z)
+    top = ease * (_CORE_BASE + _gauss_sum(shape.top_bumps, x, z))
+    bottom = ease * (_CORE_BASE + _gauss_sum(shape.bottom_bumps, x, z))
     y = np.arange(np.min(mid - bottom) - pad, np.max(mid + top) + pad, h)[None, :, None]
     above = y - mid[:, None, :]
     core = np.maximum(above - top[:, None, :], -above - bottom[:, None, :])
