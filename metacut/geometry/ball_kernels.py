@@ -38,34 +38,14 @@ class PointGrid:
         """Points strictly inside each ball, as CSR (offsets (B+1,), sorted point indices) int64."""
         centers = np.ascontiguousarray(centers, dtype=np.float64).reshape(-1, 3)
         radii = np.ascontiguousarray(radii, dtype=np.float64)
+        grid = (self.points, self.cell_start, self.lower, self.cell_size, self.shape)
         counts = np.zeros(len(radii), dtype=np.int64)
-        _ball_scan(
-            self.points,
-            self.cell_start,
-            self.lower,
-            self.cell_size,
-            self.shape,
-            centers,
-            radii,
-            counts,
-            np.zeros(0, dtype=np.int64),
-            np.zeros(0, dtype=np.int64),
-        )
+        empty = np.zeros(0, dtype=np.int64)
+        _ball_scan(*grid, centers, radii, counts, empty, empty)
         offsets = np.zeros(len(radii) + 1, dtype=np.int64)
         np.cumsum(counts, out=offsets[1:])
         indices = np.empty(offsets[-1], dtype=np.int64)
-        _ball_scan(
-            self.points,
-            self.cell_start,
-            self.lower,
-            self.cell_size,
-            self.shape,
-            centers,
-            radii,
-            counts,
-            offsets,
-            indices,
-        )
+        _ball_scan(*grid, centers, radii, counts, offsets, indices)
         return offsets, indices
 
 
