@@ -39,34 +39,34 @@ from metacut.geometry.procedural_texture import procedural_tissue_texture
 # Nominal shape, metres. Footprint lobes: (centre x, centre z, radius x, radius z, angle rad).
 _LOBES = np.array(
     [
-        [0.036, 0.002, 0.050, 0.068, 0.0],  # right lobe
-        [-0.005, 0.018, 0.036, 0.040, 0.0],  # medial part (caudate and quadrate region)
-        [-0.043, 0.016, 0.046, 0.032, -0.30],  # left lobe, tip turned cranially
+        [0.038, 0.002, 0.055, 0.076, 0.0],  # right lobe
+        [-0.005, 0.017, 0.040, 0.047, 0.0],  # medial part (caudate and quadrate region)
+        [-0.045, 0.017, 0.048, 0.034, -0.30],  # left lobe, tip turned cranially
     ]
 )
 _LOBE_BLEND = 0.030  # smooth-min width between the lobes' outlines, m
 _NOTCH = np.array([-0.012, -0.029, 0.012])  # umbilical notch on the caudal border: x, z, radius
-_NOTCH_BLEND = 0.008
+_NOTCH_BLEND = 0.016
 _DOME = np.array([0.010, 0.010, 0.0, 0.22, 0.16])  # mid-surface apex x, z, y; radii x, z
 # Core half-thickness bumps: (centre x, centre z, sigma x, sigma z, amplitude), m.
 _TOP_BUMPS = np.array(
     [
-        [0.030, 0.006, 0.090, 0.090, 0.040],  # right lobe, dome under the diaphragm
-        [-0.040, 0.018, 0.045, 0.032, 0.009],  # left lobe
+        [0.030, 0.006, 0.100, 0.100, 0.036],  # right lobe, dome under the diaphragm
+        [-0.042, 0.018, 0.048, 0.034, 0.011],  # left lobe
     ]
 )
 _BOTTOM_BUMPS = np.array(
     [
-        [0.032, 0.006, 0.085, 0.085, 0.032],  # right lobe
-        [-0.040, 0.018, 0.045, 0.032, 0.006],  # left lobe
+        [0.032, 0.006, 0.095, 0.095, 0.028],  # right lobe
+        [-0.042, 0.018, 0.048, 0.034, 0.008],  # left lobe
         [0.002, 0.030, 0.016, 0.014, 0.010],  # caudate lobe, posterior-cranial
         [0.048, -0.028, 0.014, 0.012, -0.008],  # gallbladder fossa on the right lobe
     ]
 )
-_CORE_BASE = 0.003  # core half-thickness added everywhere inside the outline, m
-_RISE = 0.024  # depth inside the outline at which the core reaches full thickness, m
-_BLUR = 0.005  # standard deviation of the Gaussian blur of the core, m
-_LEVEL = 0.3  # iso-level of the blurred core indicator (0.5 would keep flat faces in place)
+_CORE_BASE = 0.005  # core half-thickness added everywhere inside the outline, m
+_RISE = 0.020  # depth inside the outline at which the core reaches full thickness, m
+_BLUR = 0.006  # standard deviation of the Gaussian blur of the core, m
+_LEVEL = 0.25  # iso-level of the blurred core indicator (0.5 would keep flat faces in place)
 
 _GRID_SPACING = 1.6e-3  # marching-cubes voxel, m
 _TAUBIN_ITERATIONS = 8
