@@ -25,12 +25,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import fast_simplification
 import numpy as np
 import scipy.sparse
 import scipy.sparse.csgraph
 import scipy.sparse.linalg
-from scipy.ndimage import gaussian_filter
+from scipy.ndimage import gaussian_filter, map_coordinates
 from skimage.measure import marching_cubes
 
 from metacut.errors import BuildError
@@ -63,14 +62,14 @@ _BOTTOM_BUMPS = np.array(
         [0.048, -0.028, 0.014, 0.012, -0.008],  # gallbladder fossa on the right lobe
     ]
 )
-_CORE_BASE = 0.005  # core half-thickness added everywhere inside the outline, m
+_CORE_BASE = 0.006  # core half-thickness added everywhere inside the outline, m
 _RISE = 0.020  # depth inside the outline at which the core reaches full thickness, m
 _BLUR = 0.006  # standard deviation of the Gaussian blur of the core, m
 _LEVEL = 0.25  # iso-level of the blurred core indicator (0.5 would keep flat faces in place)
 
 _GRID_SPACING = 1.6e-3  # marching-cubes voxel, m
 _TAUBIN_ITERATIONS = 8
-_DECIMATION_AGGRESSION = (3.0, 2.0, 5.0, 7.0)  # tried in turn until the result is manifold
+_SPACING_STEPS = 3  # marching-cubes runs to home in on the target face count
 _UV_MARGIN = 0.02  # free border around the atlas charts, fraction of the texture
 
 
@@ -113,9 +112,13 @@ def procedural_liver(
         )
     shape = _perturbed_shape(np.random.default_rng(seed))
     field, origin = _liver_field(shape)
-    vertices, faces = _marching_surface(field, origin)
+    vertices, faces = _marching_surface(field, origin, target_faces)
     vertices = _taubin_smooth(vertices, faces, iterations=_TAUBIN_ITERATIONS)
-    vertices, faces = _decimate(vertices, faces, target_faces)
+    if not _is_closed_manifold(faces, len(vertices)):
+        raise BuildError(
+            f"the default organ for seed {seed} is not a closed manifold; this is a bug in "
+            "metacut, please report it (another seed or target_faces avoids it)"
+        )
     above = vertices[:, 1] - _mid_height(shape, vertices[:, 0], vertices[:, 2])
     corner_uvs = _atlas_corner_uvs(vertices, faces, above)
     half = procedural_tissue_texture(seed, size=texture_size)[: texture_size // 2]
@@ -214,15 +217,38 @@ def _liver_field(shape: _LiverShape) -> tuple[np.ndarray, np.ndarray]:
     return _LEVEL - blurred, np.array([x[0, 0], y[0, 0, 0], z[0, 0]])
 
 
-def _marching_surface(field: np.ndarray, origin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Mesh the field's zero set: (V, 3) float64 m and (F, 3) int64, outward."""
+def _marching_surface(
+    field: np.ndarray, origin: np.ndarray, target_faces: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Mesh the field's zero set with about ``target_faces`` triangles.
+
+    Marching cubes runs on the field resampled (trilinear) at the spacing that gives the target:
+    the face count goes as 1 / spacing^2, measured first on the sampling grid itself. Meshing
+    at the final resolution keeps marching cubes' even triangles, which decimating a fine mesh
+    (fast-simplification, quadric error) turned into slivers and folds.
+
+    Returns:
+        (V, 3) float64 vertices, m, and (F, 3) int64 faces, counter-clockwise seen from outside.
+    """
     h = _GRID_SPACING
-    # A positive border guarantees a closed surface.
-    padded = np.pad(field, 1, constant_values=_LEVEL)
-    vertices, faces, _, _ = marching_cubes(
-        padded, 0.0, spacing=(h, h, h), gradient_direction="descent", allow_degenerate=False
-    )
-    return vertices.astype(np.float64) + (origin - h), faces.astype(np.int64)
+    padded = np.pad(field, 1, constant_values=_LEVEL)  # a positive border closes the surface
+    spacing, face_count = h, None
+    for _ in range(_SPACING_STEPS):
+        if face_count is not None:
+            spacing *= np.sqrt(face_count / target_faces)
+        axes = [np.arange(0.0, n - 1 + 1e-9, spacing / h) for n in padded.shape]
+        grid = np.stack(np.meshgrid(*axes, indexing="ij")).reshape(3, -1)
+        samples = map_coordinates(padded, grid, order=1).reshape([len(a) for a in axes])
+        samples = np.pad(samples, 1, constant_values=_LEVEL)
+        vertices, faces, _, _ = marching_cubes(
+            samples,
+            0.0,
+            spacing=(spacing,) * 3,
+            gradient_direction="descent",
+            allow_degenerate=False,
+        )
+        face_count = len(faces)
+    return vertices.astype(np.float64) + (origin - h - spacing), faces.astype(np.int64)
 
 
 def _taubin_smooth(vertices: np.ndarray, faces: np.ndarray, *, iterations: int) -> np.ndarray:
@@ -239,34 +265,6 @@ def _taubin_smooth(vertices: np.ndarray, faces: np.ndarray, *, iterations: int) 
         out = out + 0.5 * (mean @ out - out)
         out = out - 0.53 * (mean @ out - out)
     return out
-
-
-def _decimate(
-    vertices: np.ndarray, faces: np.ndarray, target_faces: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """Decimate to about ``target_faces`` and clean; re-run with other settings until manifold."""
-    for aggression in _DECIMATION_AGGRESSION:
-        v, f = fast_simplification.simplify(
-            vertices, faces.astype(np.int32), target_count=target_faces, agg=aggression
-        )
-        v, f = _drop_degenerate(np.asarray(v, np.float64), np.asarray(f, np.int64))
-        if _is_closed_manifold(f, len(v)):
-            return v, f
-    raise BuildError(
-        f"decimating the organ to {target_faces} faces gave no closed manifold; "
-        "try another target_faces"
-    )
-
-
-def _drop_degenerate(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Remove faces with a repeated index or (near) zero area, then unreferenced vertices."""
-    v0, v1, v2 = (vertices[faces[:, k]] for k in range(3))
-    double_area = np.linalg.norm(np.cross(v1 - v0, v2 - v0), axis=1)
-    repeated = (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2])
-    repeated |= faces[:, 2] == faces[:, 0]
-    faces = faces[~repeated & (double_area > 1e-12)]
-    used, inverse = np.unique(faces, return_inverse=True)
-    return vertices[used], inverse.reshape(faces.shape).astype(np.int64)
 
 
 def _half_edge_twins(faces: np.ndarray, vertex_count: int) -> np.ndarray | None:

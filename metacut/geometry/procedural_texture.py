@@ -47,7 +47,7 @@ def procedural_tissue_texture(seed: int = 0, *, size: int = 1024) -> np.ndarray:
     colour = _blend(colour, _CENTRAL_VEIN, 0.30 * centre)
     for cells, width, opacity in _VESSEL_LAYERS:
         warp = _fractal_noise(rng, size, cells, 3)
-        line = np.exp(-((_fractal_noise(rng, size, cells, 3) + 0.15 * warp) / width) ** 2)
+        line = np.exp(-(((_fractal_noise(rng, size, cells, 3) + 0.15 * warp) / width) ** 2))
         colour = _blend(colour, _VESSEL, opacity * line)
 
     height = 0.6 * mottle - 0.8 * septum + 0.4 * first
