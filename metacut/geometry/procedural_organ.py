@@ -44,25 +44,25 @@ _LOBES = np.array(
     ]
 )
 _LOBE_BLEND = 0.030  # smooth-min width between the lobes' outlines, m
-_NOTCH = np.array([-0.012, -0.029, 0.012])  # umbilical notch on the caudal border: x, z, radius
+_NOTCH = np.array([-0.016, -0.042, 0.011])  # umbilical notch on the caudal border: x, z, radius
 _NOTCH_BLEND = 0.016
 _DOME = np.array([0.010, 0.010, 0.0, 0.22, 0.16])  # mid-surface apex x, z, y; radii x, z
 # Core half-thickness bumps: (centre x, centre z, sigma x, sigma z, amplitude), m.
 _TOP_BUMPS = np.array(
     [
         [0.030, 0.006, 0.100, 0.100, 0.036],  # right lobe, dome under the diaphragm
-        [-0.042, 0.018, 0.048, 0.034, 0.011],  # left lobe
+        [-0.042, 0.018, 0.060, 0.034, 0.011],  # left lobe
     ]
 )
 _BOTTOM_BUMPS = np.array(
     [
         [0.032, 0.006, 0.095, 0.095, 0.028],  # right lobe
-        [-0.042, 0.018, 0.048, 0.034, 0.008],  # left lobe
+        [-0.042, 0.018, 0.060, 0.034, 0.008],  # left lobe
         [0.002, 0.030, 0.016, 0.014, 0.010],  # caudate lobe, posterior-cranial
-        [0.048, -0.028, 0.014, 0.012, -0.008],  # gallbladder fossa on the right lobe
+        [0.048, -0.028, 0.018, 0.015, -0.007],  # gallbladder fossa on the right lobe
     ]
 )
-_CORE_BASE = 0.006  # core half-thickness added everywhere inside the outline, m
+_CORE_BASE = 0.0075  # core half-thickness added everywhere inside the outline, m
 _RISE = 0.020  # depth inside the outline at which the core reaches full thickness, m
 _BLUR = 0.006  # standard deviation of the Gaussian blur of the core, m
 _LEVEL = 0.25  # iso-level of the blurred core indicator (0.5 would keep flat faces in place)
@@ -121,8 +121,7 @@ def procedural_liver(
         )
     above = vertices[:, 1] - _mid_height(shape, vertices[:, 0], vertices[:, 2])
     corner_uvs = _atlas_corner_uvs(vertices, faces, above)
-    half = procedural_tissue_texture(seed, size=texture_size)[: texture_size // 2]
-    texture = np.concatenate([half, half[::-1]], axis=0)
+    texture = procedural_tissue_texture(seed, size=texture_size)
     return vertices, faces, corner_uvs, texture
 
 
@@ -308,13 +307,25 @@ def _is_closed_manifold(faces: np.ndarray, vertex_count: int) -> bool:
 
 
 def _chart_of_faces(faces: np.ndarray, above: np.ndarray) -> np.ndarray:
-    """(F,) bool, True for faces of the upper chart: mean corner height above the mid-surface
-    positive; then every face outside the largest connected piece of its chart changes chart,
-    so each chart is one piece."""
+    """(F,) bool, True for faces of the upper chart.
+
+    A face belongs to the upper chart when the mean height of its corners above the mid-surface
+    is positive. The seam is then smoothed: a face with two or three neighbours in the other
+    chart changes chart (one chart at a time, so the seam only shortens), and any face outside
+    the largest connected piece of its chart changes chart, so each chart is one piece.
+    """
     upper = above[faces].mean(axis=1) > 0.0
     face_count = len(faces)
     twin = _half_edge_twins(faces, int(faces.max()) + 1)
     neighbour = (twin % face_count).reshape(3, face_count).T  # (F, 3) faces across the edges
+    side = True
+    while True:
+        across = (upper[neighbour] != upper[:, None]).sum(axis=1)
+        ears = (across >= 2) & (upper == side)
+        if not ears.any() and not ((across >= 2) & (upper != side)).any():
+            break
+        upper[ears] = not side
+        side = not side
     for side in (True, False):
         same = (upper[:, None] == side) & (upper[neighbour] == side)
         rows = np.repeat(np.arange(face_count), 3)[same.ravel()]
@@ -379,18 +390,6 @@ def _conformal_map(
     return np.stack([solution[:n], solution[n:]], axis=1)
 
 
-def _chart_flat(
-    vertices: np.ndarray, chart_faces: np.ndarray, pinned: np.ndarray, pinned_flat: np.ndarray
-) -> np.ndarray:
-    """(V, 2) float64 LSCM coordinates of the vertices of ``chart_faces`` (zero elsewhere)."""
-    used, local_faces = np.unique(chart_faces, return_inverse=True)
-    flat = np.zeros((len(vertices), 2))
-    flat[used] = _conformal_map(
-        vertices[used], local_faces.reshape(-1, 3), np.searchsorted(used, pinned), pinned_flat
-    )
-    return flat
-
-
 def _atlas_corner_uvs(vertices: np.ndarray, faces: np.ndarray, above: np.ndarray) -> np.ndarray:
     """(F, 3, 2) float64 UVs in [0, 1]: the two-chart atlas of the module docstring.
 
@@ -399,24 +398,22 @@ def _atlas_corner_uvs(vertices: np.ndarray, faces: np.ndarray, above: np.ndarray
         above: (V,) float64, m, height of each vertex above the mid-surface.
     """
     upper = _chart_of_faces(faces, above)
-    in_upper = np.bincount(faces[upper].ravel(), minlength=len(vertices)) > 0
-    in_lower = np.bincount(faces[~upper].ravel(), minlength=len(vertices)) > 0
-    seam = np.nonzero(in_upper & in_lower)[0]
-    # Upper chart pinned at its rim's extreme points as seen from above, (x, -z): that frame is
-    # counter-clockwise for faces facing up. Lower chart pinned along the whole rim at the
-    # mirror image, (x, z) near the rim, counter-clockwise for faces facing down.
-    ends = seam[[vertices[seam, 0].argmin(), vertices[seam, 0].argmax()]]
-    upper_flat = _chart_flat(vertices, faces[upper], ends, vertices[ends][:, [0, 2]] * (1, -1))
-    lower_flat = _chart_flat(vertices, faces[~upper], seam, upper_flat[seam] * (1, -1))
-    # Both charts in the same frame: the upper one as is, the lower one mirrored back.
-    upper_corners = upper_flat[faces[upper]]
-    lower_corners = lower_flat[faces[~upper]] * (1.0, -1.0)
-    points = np.concatenate([upper_corners.reshape(-1, 2), lower_corners.reshape(-1, 2)])
-    lo, hi = points.min(axis=0), points.max(axis=0)
-    scale = min((1.0 - 2 * _UV_MARGIN) / (hi[0] - lo[0]), (0.5 - 2 * _UV_MARGIN) / (hi[1] - lo[1]))
-    centre = 0.5 * (lo + hi)
+    flattened = []
+    # Each chart is pinned at its two extreme vertices along x, placed as seen from outside:
+    # (x, -z) from above and (x, z) from below are counter-clockwise for faces facing that way.
+    for chart, z_sign in ((upper, -1.0), (~upper, 1.0)):
+        used, local_faces = np.unique(faces[chart], return_inverse=True)
+        local_faces = local_faces.reshape(-1, 3)
+        ends = np.array([vertices[used, 0].argmin(), vertices[used, 0].argmax()])
+        pinned_flat = vertices[used[ends]][:, [0, 2]] * (1.0, z_sign)
+        flat = _conformal_map(vertices[used], local_faces, ends, pinned_flat)
+        flattened.append(flat[local_faces])
+    # One scale for both charts (even texel density), each centred in its half.
+    sizes = [np.ptp(corners.reshape(-1, 2), axis=0) for corners in flattened]
+    scale = min(min((1 - 2 * _UV_MARGIN) / w, (0.5 - 2 * _UV_MARGIN) / h) for w, h in sizes)
     corner_uvs = np.empty((len(faces), 3, 2))
-    corner_uvs[upper] = (0.5, 0.75) + scale * (upper_corners - centre)
-    mirrored = (lower_corners - centre) * (1.0, -1.0)
-    corner_uvs[~upper] = (0.5, 0.25) + scale * mirrored
+    for chart, corners, v_centre in zip((upper, ~upper), flattened, (0.75, 0.25), strict=True):
+        points = corners.reshape(-1, 2)
+        middle = 0.5 * (points.min(axis=0) + points.max(axis=0))
+        corner_uvs[chart] = (0.5, v_centre) + scale * (corners - middle)
     return corner_uvs
