@@ -1,24 +1,23 @@
 """The built-in default organ: a liver-like closed surface, UV atlas and texture from a seed.
 
-Shape: a thick curved sheet, blurred like a metaball field. A footprint ``Omega`` in the x-z
-plane (a smooth union of ellipses with a notch) carries a dome-shaped mid-surface
-``y = mid(x, z)`` and a core of half-thicknesses ``h_top`` above and ``h_bottom`` below it
-(sums of Gaussian bumps that ease to zero at the outline: a sharp-edged lens). The core's
-indicator is blurred by a Gaussian of width ``_BLUR`` and the organ is where the blur exceeds
-``_LEVEL``: the result is smooth everywhere, keeps the thick lobes and turns every thin edge
-into a rounded rim about 1.3 cm thick. The field is sampled on a grid, meshed by marching
-cubes, smoothed (Taubin), decimated (fast-simplification) and checked to be a closed
-2-manifold of genus 0.
+Shape: a thick curved sheet with rounded rims. A footprint ``Omega`` in the x-z plane (a smooth
+union of ellipses with a notch) carries a dome-shaped mid-surface ``y = mid(x, z)`` and a core
+lens, ``mid - bottom <= y <= mid + top``, whose half-thicknesses are sums of bumps easing to
+zero at the outline (a big right lobe, a thin left lobe, a caudate bump, a gallbladder fossa).
+The organ is that lens dilated by a ball of radius ``_ROUNDING``: every rim is rounded with at
+least that radius and the organ is nowhere thinner than about twice it (1.1 cm). Its distance
+field is sampled on a 1.6 mm grid (Euclidean distance transform, sub-voxel corrected, lightly
+smoothed), meshed by marching cubes at the spacing that gives the requested face count,
+smoothed (Taubin) and checked to be a closed 2-manifold of genus 0.
 
 Frame (docs/conventions.md): the organ lies as in a supine patient seen by the surgeon: y up
-(anterior, the organ's thickness and smallest extent), x towards the patient's right (the big
+(anterior; the organ's thickness and smallest extent), x towards the patient's right (the big
 right lobe at +x, the thin left lobe at -x), z cranial. Lengths in metres.
 
 UVs: a two-chart atlas without overlap, seam along the rim. Faces above the mid-surface form
-the upper chart, flattened by least-squares conformal maps (LSCM, Levy et al. 2002) into the
-upper half of the texture; faces below form the lower chart, flattened with its rim pinned to
-the mirror image (about v = 0.5) of the upper chart's rim. The returned texture is mirrored the
-same way, so the two sides of the seam show the same texels and the seam does not show.
+the upper chart, faces below it the lower chart; each is flattened by a least-squares conformal
+map (LSCM, Levy et al. 2002) and placed, at one common scale, in the upper and lower half of
+the texture. Corner UVs are per face, so the welded vertices stay shared across the seam.
 """
 
 from __future__ import annotations
@@ -29,7 +28,7 @@ import numpy as np
 import scipy.sparse
 import scipy.sparse.csgraph
 import scipy.sparse.linalg
-from scipy.ndimage import gaussian_filter, map_coordinates
+from scipy.ndimage import distance_transform_edt, gaussian_filter, map_coordinates
 from skimage.measure import marching_cubes
 
 from metacut.errors import BuildError
@@ -38,36 +37,36 @@ from metacut.geometry.procedural_texture import procedural_tissue_texture
 # Nominal shape, metres. Footprint lobes: (centre x, centre z, radius x, radius z, angle rad).
 _LOBES = np.array(
     [
-        [0.038, 0.002, 0.055, 0.076, 0.0],  # right lobe
+        [0.036, 0.002, 0.052, 0.076, 0.0],  # right lobe
         [-0.005, 0.017, 0.040, 0.047, 0.0],  # medial part (caudate and quadrate region)
-        [-0.045, 0.017, 0.048, 0.034, -0.30],  # left lobe, tip turned cranially
+        [-0.041, 0.017, 0.047, 0.034, -0.30],  # left lobe, tip turned cranially
     ]
 )
 _LOBE_BLEND = 0.030  # smooth-min width between the lobes' outlines, m
 _NOTCH = np.array([-0.016, -0.042, 0.011])  # umbilical notch on the caudal border: x, z, radius
 _NOTCH_BLEND = 0.016
 _DOME = np.array([0.010, 0.010, 0.0, 0.22, 0.16])  # mid-surface apex x, z, y; radii x, z
-# Core half-thickness bumps: (centre x, centre z, sigma x, sigma z, amplitude), m.
+# Core half-thickness bumps, m: (centre x, centre z, sigma x, sigma z, amplitude, power p),
+# amplitude * exp(-q^p) with q = ((x - cx) / sx)^2 + ((z - cz) / sz)^2; p = 2 is flat-topped.
 _TOP_BUMPS = np.array(
     [
-        [0.030, 0.006, 0.100, 0.100, 0.036],  # right lobe, dome under the diaphragm
-        [-0.042, 0.018, 0.060, 0.034, 0.011],  # left lobe
+        [0.045, 0.015, 0.085, 0.110, 0.036, 2.0],  # right lobe, dome under the diaphragm
+        [-0.036, 0.018, 0.050, 0.036, 0.010, 2.0],  # left lobe
     ]
 )
 _BOTTOM_BUMPS = np.array(
     [
-        [0.032, 0.006, 0.095, 0.095, 0.028],  # right lobe
-        [-0.042, 0.018, 0.060, 0.034, 0.008],  # left lobe
-        [0.002, 0.030, 0.016, 0.014, 0.010],  # caudate lobe, posterior-cranial
-        [0.048, -0.028, 0.018, 0.015, -0.007],  # gallbladder fossa on the right lobe
+        [0.045, 0.015, 0.080, 0.105, 0.030, 2.0],  # right lobe
+        [-0.036, 0.018, 0.050, 0.036, 0.006, 2.0],  # left lobe
+        [0.002, 0.030, 0.020, 0.018, 0.005, 1.0],  # caudate lobe, posterior-cranial
+        [0.048, -0.028, 0.018, 0.015, -0.007, 1.0],  # gallbladder fossa on the right lobe
     ]
 )
-_CORE_BASE = 0.0075  # core half-thickness added everywhere inside the outline, m
 _RISE = 0.020  # depth inside the outline at which the core reaches full thickness, m
-_BLUR = 0.006  # standard deviation of the Gaussian blur of the core, m
-_LEVEL = 0.25  # iso-level of the blurred core indicator (0.5 would keep flat faces in place)
+_ROUNDING = 0.0055  # radius of the ball the core is dilated by: half the least thickness, m
+_SMOOTHING = 0.003  # standard deviation of the Gaussian smoothing of the distance field, m
 
-_GRID_SPACING = 1.6e-3  # marching-cubes voxel, m
+_GRID_SPACING = 1.6e-3  # sampling grid of the distance field, m
 _TAUBIN_ITERATIONS = 8
 _SPACING_STEPS = 3  # marching-cubes runs to home in on the target face count
 _UV_MARGIN = 0.02  # free border around the atlas charts, fraction of the texture
@@ -92,9 +91,9 @@ def procedural_liver(
     Args:
         seed: seeds ``numpy.random.default_rng``; the same seed gives identical arrays, another
             seed a slightly different shape and texture.
-        target_faces: triangle count the decimation aims at (the result is within a few faces
-            of it), 2000 to 40000.
-        texture_size: texture width and height in pixels, an even number from 64 to 8192.
+        target_faces: triangle count to mesh with, 2000 to 40000 (the result is within about
+            0.5 % of it).
+        texture_size: texture width and height in pixels, 64 to 8192.
 
     Returns:
         vertices: (V, 3) float64, m. A closed 2-manifold of genus 0, welded.
@@ -102,14 +101,14 @@ def procedural_liver(
         corner_uvs: (F, 3, 2) float64 in [0, 1], v up; see the module docstring.
         texture: (texture_size, texture_size, 3) uint8, row 0 at the top.
     """
-    if not 2000 <= target_faces <= 40000:
+    if not _is_integer_in(seed, 0, 2**63 - 1):
+        raise BuildError(f"seed must be a non-negative integer, got {seed!r}")
+    if not _is_integer_in(target_faces, 2000, 40000):
         raise BuildError(
             f"target_faces must be an integer from 2000 to 40000, got {target_faces!r}"
         )
-    if not (64 <= texture_size <= 8192 and texture_size % 2 == 0):
-        raise BuildError(
-            f"texture_size must be an even integer from 64 to 8192, got {texture_size!r}"
-        )
+    if not _is_integer_in(texture_size, 64, 8192):
+        raise BuildError(f"texture_size must be an integer from 64 to 8192, got {texture_size!r}")
     shape = _perturbed_shape(np.random.default_rng(seed))
     field, origin = _liver_field(shape)
     vertices, faces = _marching_surface(field, origin, target_faces)
@@ -123,6 +122,12 @@ def procedural_liver(
     corner_uvs = _atlas_corner_uvs(vertices, faces, above)
     texture = procedural_tissue_texture(seed, size=texture_size)
     return vertices, faces, corner_uvs, texture
+
+
+def _is_integer_in(value: object, low: int, high: int) -> bool:
+    """True for an int (not a bool) from ``low`` to ``high`` inclusive."""
+    is_int = isinstance(value, int | np.integer) and not isinstance(value, bool)
+    return is_int and low <= value <= high
 
 
 def _perturbed_shape(rng: np.random.Generator) -> _LiverShape:
@@ -173,11 +178,12 @@ def _footprint_field(shape: _LiverShape, x: np.ndarray, z: np.ndarray) -> np.nda
     return -_smooth_min(-field, notch, _NOTCH_BLEND)
 
 
-def _gauss_sum(bumps: np.ndarray, x: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """Sum of anisotropic Gaussians, rows (cx, cz, sx, sz, amplitude), m."""
+def _bump_sum(bumps: np.ndarray, x: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Sum of bumps over footprint points (x, z), m; rows as in _TOP_BUMPS."""
     total = np.zeros(np.broadcast_shapes(np.shape(x), np.shape(z)))
-    for cx, cz, sx, sz, amplitude in bumps:
-        total = total + amplitude * np.exp(-(((x - cx) / sx) ** 2) - ((z - cz) / sz) ** 2)
+    for cx, cz, sx, sz, amplitude, power in bumps:
+        q = ((x - cx) / sx) ** 2 + ((z - cz) / sz) ** 2
+        total = total + amplitude * np.exp(-(q**power))
     return total
 
 
@@ -190,12 +196,17 @@ def _mid_height(shape: _LiverShape, x: np.ndarray, z: np.ndarray) -> np.ndarray:
 def _liver_field(shape: _LiverShape) -> tuple[np.ndarray, np.ndarray]:
     """Sample the organ's field on a grid of spacing _GRID_SPACING.
 
+    The organ is the core lens dilated by a ball of radius _ROUNDING: its rims are rounded with
+    at least that radius and it is nowhere thinner than twice that. The field is the Euclidean
+    distance to the nearest core voxel, corrected by that voxel's own depth (the core's
+    approximate signed distance) to sub-voxel accuracy, minus _ROUNDING.
+
     Returns:
-        field: (nx, ny, nz) float64, _LEVEL minus the blurred core indicator (negative inside).
+        field: (nx, ny, nz) float64, ~signed distance to the surface, m (negative inside).
         origin: (3,) float64, m, position of sample [0, 0, 0].
     """
     h = _GRID_SPACING
-    pad = 2.0 * _BLUR + 2.0 * h
+    pad = _ROUNDING + 3.0 * h
     reach = shape.lobes[:, 2:4].max(axis=1)
     lo = np.min(shape.lobes[:, :2] - reach[:, None], axis=0) - pad
     hi = np.max(shape.lobes[:, :2] + reach[:, None], axis=0) + pad
@@ -205,15 +216,17 @@ def _liver_field(shape: _LiverShape) -> tuple[np.ndarray, np.ndarray]:
     mid = _mid_height(shape, x, z)
     depth = np.clip(-footprint / _RISE, 0.0, 1.0)
     ease = 1.0 - (1.0 - depth) ** 3  # 0 at the outline, levels off (C2) at depth _RISE
-    top = ease * (_CORE_BASE + _gauss_sum(shape.top_bumps, x, z))
-    bottom = ease * (_CORE_BASE + _gauss_sum(shape.bottom_bumps, x, z))
+    top = ease * _bump_sum(shape.top_bumps, x, z)
+    bottom = ease * _bump_sum(shape.bottom_bumps, x, z)
     y = np.arange(np.min(mid - bottom) - pad, np.max(mid + top) + pad, h)[None, :, None]
     above = y - mid[:, None, :]
     core = np.maximum(above - top[:, None, :], -above - bottom[:, None, :])
-    core = np.maximum(core, footprint[:, None, :])  # ~signed distance to the core, m
-    coverage = np.clip(0.5 - core / h, 0.0, 1.0)  # anti-aliased indicator
-    blurred = gaussian_filter(coverage, _BLUR / h, mode="constant", truncate=3.0)
-    return _LEVEL - blurred, np.array([x[0, 0], y[0, 0, 0], z[0, 0]])
+    core = np.maximum(core, footprint[:, None, :])  # ~signed distance to the lens, m
+    distance, nearest = distance_transform_edt(core >= 0.0, sampling=h, return_indices=True)
+    field = distance + core[tuple(nearest)] - _ROUNDING
+    # Smooth away the voxel steps of the nearest-voxel choice.
+    field = gaussian_filter(field, _SMOOTHING / h, mode="nearest")
+    return field, np.array([x[0, 0], y[0, 0, 0], z[0, 0]])
 
 
 def _marching_surface(
@@ -223,14 +236,15 @@ def _marching_surface(
 
     Marching cubes runs on the field resampled (trilinear) at the spacing that gives the target:
     the face count goes as 1 / spacing^2, measured first on the sampling grid itself. Meshing
-    at the final resolution keeps marching cubes' even triangles, which decimating a fine mesh
-    (fast-simplification, quadric error) turned into slivers and folds.
+    at the final resolution keeps marching cubes' even triangles (quality >= 0.3), which
+    decimating a fine mesh with fast-simplification turned into slivers (quality 0.01) and
+    folded faces.
 
     Returns:
         (V, 3) float64 vertices, m, and (F, 3) int64 faces, counter-clockwise seen from outside.
     """
     h = _GRID_SPACING
-    padded = np.pad(field, 1, constant_values=_LEVEL)  # a positive border closes the surface
+    padded = np.pad(field, 1, constant_values=h)  # a positive (outside) border closes the surface
     spacing, face_count = h, None
     for _ in range(_SPACING_STEPS):
         if face_count is not None:
@@ -238,7 +252,7 @@ def _marching_surface(
         axes = [np.arange(0.0, n - 1 + 1e-9, spacing / h) for n in padded.shape]
         grid = np.stack(np.meshgrid(*axes, indexing="ij")).reshape(3, -1)
         samples = map_coordinates(padded, grid, order=1).reshape([len(a) for a in axes])
-        samples = np.pad(samples, 1, constant_values=_LEVEL)
+        samples = np.pad(samples, 1, constant_values=h)
         vertices, faces, _, _ = marching_cubes(
             samples,
             0.0,
@@ -310,22 +324,13 @@ def _chart_of_faces(faces: np.ndarray, above: np.ndarray) -> np.ndarray:
     """(F,) bool, True for faces of the upper chart.
 
     A face belongs to the upper chart when the mean height of its corners above the mid-surface
-    is positive. The seam is then smoothed: a face with two or three neighbours in the other
-    chart changes chart (one chart at a time, so the seam only shortens), and any face outside
-    the largest connected piece of its chart changes chart, so each chart is one piece.
+    is positive; a face outside the largest connected piece of its chart then changes chart, so
+    that each chart is one piece (and two pinned vertices fix its flattening).
     """
     upper = above[faces].mean(axis=1) > 0.0
     face_count = len(faces)
     twin = _half_edge_twins(faces, int(faces.max()) + 1)
     neighbour = (twin % face_count).reshape(3, face_count).T  # (F, 3) faces across the edges
-    side = True
-    while True:
-        across = (upper[neighbour] != upper[:, None]).sum(axis=1)
-        ears = (across >= 2) & (upper == side)
-        if not ears.any() and not ((across >= 2) & (upper != side)).any():
-            break
-        upper[ears] = not side
-        side = not side
     for side in (True, False):
         same = (upper[:, None] == side) & (upper[neighbour] == side)
         rows = np.repeat(np.arange(face_count), 3)[same.ravel()]

@@ -1,10 +1,10 @@
 """Procedural liver-tissue colour texture: tileable, deterministic from a seed, numpy only.
 
-Layers, all periodic over the image so it tiles in both directions:
-parenchyma (multi-octave value noise between a dark and a light reddish brown), hepatic lobules
-(a Worley cellular pattern: paler septa between cells, a darker spot at each centre), faint
-vessels (thin lines along the zero set of smooth noise), and a soft diffuse relief shading
-from a height field (no specular highlight).
+Layers, all periodic over the image so that it tiles in both directions: parenchyma (value-noise
+fBm between a dark and a light reddish brown, plus a fine grain), hepatic lobules (a Worley
+cellular pattern: faint paler septa between cells, fading in and out, and a darker central vein
+in each), faint vessels (thin lines along the zero set of smooth noise) and a soft diffuse
+relief shading from a height field (no specular highlight). Intermediate images are float32.
 """
 
 from __future__ import annotations
@@ -14,16 +14,15 @@ import numpy as np
 from metacut.errors import BuildError
 
 # sRGB colours, 0-255.
-_PARENCHYMA_DARK = np.array([92.0, 30.0, 24.0], np.float32)
-_PARENCHYMA_LIGHT = np.array([150.0, 62.0, 44.0], np.float32)
-_SEPTUM = np.array([176.0, 98.0, 70.0], np.float32)
-_CENTRAL_VEIN = np.array([78.0, 20.0, 24.0], np.float32)
-_VESSEL = np.array([70.0, 24.0, 42.0], np.float32)
+_PARENCHYMA_DARK = np.array([88.0, 28.0, 24.0], np.float32)
+_PARENCHYMA_LIGHT = np.array([152.0, 62.0, 46.0], np.float32)
+_SEPTUM = np.array([172.0, 96.0, 72.0], np.float32)
+_CENTRAL_VEIN = np.array([80.0, 22.0, 26.0], np.float32)
+_VESSEL = np.array([72.0, 24.0, 44.0], np.float32)
 
-_LOBULES_PER_SIDE = 48  # lobule cells across the texture (independent of resolution)
-_NOISE_BASE_CELLS = 4  # lattice cells of the coarsest noise octave
-_NOISE_OCTAVES = 6
-_VESSEL_LAYERS = ((3, 0.035, 0.45), (7, 0.025, 0.25))  # (lattice cells, width, opacity)
+_LOBULES_PER_SIDE = 48  # lobule cells across the texture (the pattern ignores resolution)
+_SEPTUM_WIDTH = 0.12  # in lobule widths
+_VESSEL_LAYERS = ((3, 0.030, 0.40), (6, 0.022, 0.22))  # (noise lattice cells, width, opacity)
 
 
 def procedural_tissue_texture(seed: int = 0, *, size: int = 1024) -> np.ndarray:
@@ -33,26 +32,34 @@ def procedural_tissue_texture(seed: int = 0, *, size: int = 1024) -> np.ndarray:
         seed: seeds ``numpy.random.default_rng``; the same seed gives the same image.
         size: width and height in pixels, 16 to 8192.
     """
-    if not 16 <= size <= 8192:
+    if not (_is_integer(seed) and seed >= 0):
+        raise BuildError(f"seed must be a non-negative integer, got {seed!r}")
+    if not (_is_integer(size) and 16 <= size <= 8192):
         raise BuildError(f"size must be an integer from 16 to 8192 pixels, got {size!r}")
     rng = np.random.default_rng(seed)
-    mottle = _fractal_noise(rng, size, _NOISE_BASE_CELLS, _NOISE_OCTAVES)
+    mottle = _fractal_noise(rng, size, 4, 5)
+    grain = _fractal_noise(rng, size, 64, 2)
     first, second = _worley(rng, size, _LOBULES_PER_SIDE)
-    septum = np.exp(-(((second - first) / 0.08) ** 2))
-    centre = np.exp(-((first / 0.16) ** 2))
+    fade = _smoothstep(0.5 + 0.5 * _fractal_noise(rng, size, 8, 3))  # septa come and go
+    septum = np.exp(-(((second - first) / _SEPTUM_WIDTH) ** 2)) * (0.3 + 0.7 * fade)
+    centre = np.exp(-((first / 0.13) ** 2))
 
-    t = _smoothstep(0.5 + 0.22 * mottle)[..., None]
+    t = _smoothstep(0.5 + 0.2 * mottle + 0.06 * grain)[..., None]
     colour = (1.0 - t) * _PARENCHYMA_DARK + t * _PARENCHYMA_LIGHT
-    colour = _blend(colour, _SEPTUM, 0.35 * septum)
-    colour = _blend(colour, _CENTRAL_VEIN, 0.30 * centre)
+    colour = _blend(colour, _SEPTUM, 0.2 * septum)
+    colour = _blend(colour, _CENTRAL_VEIN, 0.15 * centre)
     for cells, width, opacity in _VESSEL_LAYERS:
-        warp = _fractal_noise(rng, size, cells, 3)
-        line = np.exp(-(((_fractal_noise(rng, size, cells, 3) + 0.15 * warp) / width) ** 2))
+        line = np.exp(-((_fractal_noise(rng, size, cells, 4) / width) ** 2))
         colour = _blend(colour, _VESSEL, opacity * line)
 
-    height = 0.6 * mottle - 0.8 * septum + 0.4 * first
-    colour *= _relief_shading(height, strength=0.9)[..., None]
+    height = mottle + 0.4 * first  # lobules bulge a little
+    colour *= _relief_shading(height, strength=0.3)[..., None]
     return np.clip(np.rint(colour), 0, 255).astype(np.uint8)
+
+
+def _is_integer(value: object) -> bool:
+    """True for an int or numpy integer, not a bool."""
+    return isinstance(value, int | np.integer) and not isinstance(value, bool)
 
 
 def _blend(colour: np.ndarray, target: np.ndarray, alpha: np.ndarray) -> np.ndarray:
@@ -66,33 +73,36 @@ def _smoothstep(t: np.ndarray) -> np.ndarray:
     return t * t * (3.0 - 2.0 * t)
 
 
-def _periodic_bspline_weights(size: int, cells: int) -> np.ndarray:
-    """(size, cells) cubic B-spline weights sampling a periodic lattice of ``cells`` values."""
+def _bspline_taps(size: int, cells: int) -> tuple[np.ndarray, np.ndarray]:
+    """Cubic B-spline taps sampling a periodic lattice of ``cells`` values at ``size`` pixels.
+
+    Returns:
+        index: (4, size) int64 lattice indices. weight: (4, size) float32, summing to 1.
+    """
     position = (np.arange(size) + 0.5) * cells / size
     base = np.floor(position).astype(np.int64)
     f = position - base
-    weights = np.stack(
-        [(1 - f) ** 3, 3 * f**3 - 6 * f**2 + 4, -3 * f**3 + 3 * f**2 + 3 * f + 1, f**3], axis=1
+    weight = np.stack(
+        [(1 - f) ** 3, 3 * f**3 - 6 * f**2 + 4, -3 * f**3 + 3 * f**2 + 3 * f + 1, f**3]
     )
-    matrix = np.zeros((size, cells), np.float32)
-    rows = np.repeat(np.arange(size), 4)
-    cols = ((base[:, None] + np.arange(-1, 3)) % cells).ravel()
-    np.add.at(matrix, (rows, cols), weights.ravel() / 6.0)
-    return matrix
+    index = (base[None, :] + np.arange(-1, 3)[:, None]) % cells
+    return index, (weight / 6.0).astype(np.float32)
 
 
 def _fractal_noise(rng: np.random.Generator, size: int, cells: int, octaves: int) -> np.ndarray:
-    """(size, size) periodic value-noise fBm, zero mean, unit standard deviation.
+    """(size, size) float32 periodic value-noise fBm, zero mean, unit standard deviation.
 
-    Octave k samples a (cells * 2^k)^2 lattice of uniform values with a cubic B-spline (the
-    separable product W G W^T) and has amplitude 0.5^k.
+    Octave k samples a (cells * 2^k)^2 lattice of uniform values with a separable cubic B-spline
+    and has amplitude 0.5^k. (Elementwise sums rather than BLAS keep the result bit-exact.)
     """
     total = np.zeros((size, size), np.float32)
     for k in range(octaves):
         n = cells * 2**k
-        w = _periodic_bspline_weights(size, n)
-        lattice = rng.uniform(-1.0, 1.0, (n, n)).astype(np.float32)
-        total += w @ (np.float32(0.5**k) * lattice) @ w.T
+        lattice = rng.uniform(-1.0, 1.0, (n, n)).astype(np.float32) * np.float32(0.5**k)
+        index, weight = _bspline_taps(size, n)
+        rows = sum(weight[t][:, None] * lattice[index[t]] for t in range(4))  # (size, n)
+        for t in range(4):
+            total += np.take(rows, index[t], axis=1) * weight[t][None, :]
     total -= total.mean()
     total /= total.std()
     return total
