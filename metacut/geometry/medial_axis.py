@@ -64,14 +64,14 @@ def medial_candidates(
     """
     samples, _ = sample_surface(query.vertices, query.faces, sample_count, rng)
     samples = np.unique(np.vstack([query.vertices, samples]), axis=0)
-    jitter = 1e-7 * float(np.linalg.norm(np.ptp(query.vertices, axis=0)))
+    lower, upper = query.vertices.min(axis=0), query.vertices.max(axis=0)
+    jitter = 1e-7 * float(np.linalg.norm(upper - lower))
     for round_index in range(refine_rounds + 1):
         # Co-planar and co-spherical samples (boxes, balls) make Qhull crawl; a deterministic
         # jitter of 1e-7 of the diagonal makes the input generic at no cost in accuracy.
         samples = samples + rng.normal(scale=jitter, size=samples.shape)
         tets = Delaunay(samples).simplices.astype(np.int64)
         centers, voronoi_radii, _ = tetrahedron_circumcenters(samples, tets)
-        lower, upper = query.vertices.min(axis=0), query.vertices.max(axis=0)
         in_box = np.all((centers > lower) & (centers < upper), axis=1)
         centers, voronoi_radii = centers[in_box], voronoi_radii[in_box]
         maybe = query.contains(centers) & (voronoi_radii >= min_radius)
