@@ -15,3 +15,11 @@ class OrganFileError(MetacutError, ValueError):
 
 class BuildError(MetacutError, ValueError):
     """Metaball construction cannot go on with the given input or parameters."""
+
+
+class ScenarioError(MetacutError, ValueError):
+    """A scenario file is missing, not valid TOML, or has a bad field (names file, line, key)."""
+
+
+class SimulationError(MetacutError, RuntimeError):
+    """A simulation was set up wrongly, or a step went non-finite or exploded (names what)."""

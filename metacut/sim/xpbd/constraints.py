@@ -1,0 +1,88 @@
+"""Pure constraint math for the XPBD sphere solver: small, stateless, degeneracy-guarded.
+
+Every function takes scalars or small arrays and returns values; nothing here loops over the
+model. XPBD (Macklin et al. 2016): for a constraint C with compliance alpha and multiplier lambda,
+``alpha~ = alpha / h^2``, ``dlambda = (-C - alpha~ lambda) / (sum_i w_i |grad_i C|^2 + alpha~)``,
+``dx_i = w_i grad_i C dlambda``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, inline="always")
+def xpbd_delta_lambda(c: float, lam: float, gradient_norm: float, alpha_tilde: float) -> float:
+    """Multiplier increment of one XPBD constraint; 0 when nothing can move."""
+    denominator = gradient_norm + alpha_tilde
+    if denominator <= 0.0 or not np.isfinite(denominator):
+        return 0.0
+    return (-c - alpha_tilde * lam) / denominator
+
+
+@njit(cache=True, inline="always")
+def quaternion_to_matrix(q: np.ndarray, out: np.ndarray) -> None:
+    """Rotation matrix of the unit quaternion (w, x, y, z)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    out[0, 0] = 1.0 - 2.0 * (y * y + z * z)
+    out[0, 1] = 2.0 * (x * y - w * z)
+    out[0, 2] = 2.0 * (x * z + w * y)
+    out[1, 0] = 2.0 * (x * y + w * z)
+    out[1, 1] = 1.0 - 2.0 * (x * x + z * z)
+    out[1, 2] = 2.0 * (y * z - w * x)
+    out[2, 0] = 2.0 * (x * z - w * y)
+    out[2, 1] = 2.0 * (y * z + w * x)
+    out[2, 2] = 1.0 - 2.0 * (x * x + y * y)
+
+
+@njit(cache=True)
+def extract_rotation(a: np.ndarray, q: np.ndarray, r: np.ndarray, iterations: int) -> None:
+    """Rotation part of ``a`` (3x3), refined in place from the warm start ``q`` (w, x, y, z).
+
+    Müller et al. 2016, "A robust method to extract the rotational part of deformations":
+    rotate q by the axis-angle ``omega = sum_k R_k x A_k / |sum_k R_k . A_k|`` until it stops.
+    Writes the matrix to ``r``. Handles singular and inverted ``a`` (no polar decomposition
+    breakdown).
+    """
+    for _ in range(iterations):
+        quaternion_to_matrix(q, r)
+        ox = 0.0
+        oy = 0.0
+        oz = 0.0
+        dot = 0.0
+        for k in range(3):
+            rx, ry, rz = r[0, k], r[1, k], r[2, k]
+            ax, ay, az = a[0, k], a[1, k], a[2, k]
+            ox += ry * az - rz * ay
+            oy += rz * ax - rx * az
+            oz += rx * ay - ry * ax
+            dot += rx * ax + ry * ay + rz * az
+        scale = 1.0 / (abs(dot) + 1e-9)
+        ox *= scale
+        oy *= scale
+        oz *= scale
+        angle = np.sqrt(ox * ox + oy * oy + oz * oz)
+        if angle < 1e-12:
+            break
+        s = np.sin(0.5 * angle) / angle
+        dw, dx, dy, dz = np.cos(0.5 * angle), ox * s, oy * s, oz * s
+        w, x, y, z = q[0], q[1], q[2], q[3]
+        q[0] = dw * w - dx * x - dy * y - dz * z
+        q[1] = dw * x + dx * w + dy * z - dz * y
+        q[2] = dw * y - dx * z + dy * w + dz * x
+        q[3] = dw * z + dx * y - dy * x + dz * w
+        norm = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        for k in range(4):
+            q[k] /= norm
+    quaternion_to_matrix(q, r)
+
+
+@njit(cache=True, inline="always")
+def closest_on_segment(
+    px: float, py: float, pz: float, a: np.ndarray, axis: np.ndarray, length: float
+) -> tuple[float, float, float]:
+    """Closest point to p on the segment ``a + t axis``, ``t in [0, length]`` (axis unit)."""
+    t = (px - a[0]) * axis[0] + (py - a[1]) * axis[1] + (pz - a[2]) * axis[2]
+    t = min(max(t, 0.0), length)
+    return a[0] + t * axis[0], a[1] + t * axis[1], a[2] + t * axis[2]

@@ -1,0 +1,679 @@
+"""Numba kernels of the XPBD sphere solver: one pass over the model each, no allocation.
+
+Argument groups follow the house grammar: model arrays first (no suffix), then control, then the
+state and work arrays the kernel updates in place. Passes are Gauss-Seidel (serial) sweeps; the
+orchestration is :func:`advance_frame`, called once per frame by ``SolverXPBD``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from metacut.sim.xpbd.constraints import (
+    closest_on_segment,
+    extract_rotation,
+    xpbd_delta_lambda,
+)
+
+PROBE = 1
+NO_CONTACT = -1
+TABLE_CONTACT = -2
+
+
+@njit(cache=True)
+def predict(x, v, x_prev, w, gravity, h):
+    """Symplectic Euler prediction of every free point; stores the start positions."""
+    for p in range(x.shape[0]):
+        for k in range(3):
+            x_prev[p, k] = x[p, k]
+        if w[p] > 0.0:
+            for k in range(3):
+                v[p, k] += h * gravity[k]
+                x[p, k] += h * v[p, k]
+
+
+@njit(cache=True)
+def solve_links(x, x_prev, w, link_points, rest_lengths, compliances, lam, inv_h2, gamma):
+    """Distance constraints ``C = |x_p - x_q| - l`` on every link (one sweep).
+
+    With Rayleigh damping folded in (Macklin et al. 2016 eq. 26): ``gamma = beta / h`` for a
+    stiffness-proportional damping time beta, so ``dlambda = (-C - alpha~ lambda - gamma
+    grad C . (x - x_prev)) / ((1 + gamma) w_sum + alpha~)``. Rigid motion has ``grad C . dx = 0``
+    and is not damped.
+    """
+    for e in range(link_points.shape[0]):
+        p = link_points[e, 0]
+        q = link_points[e, 1]
+        w_sum = w[p] + w[q]
+        if w_sum == 0.0:
+            continue
+        dx = x[p, 0] - x[q, 0]
+        dy = x[p, 1] - x[q, 1]
+        dz = x[p, 2] - x[q, 2]
+        d = np.sqrt(dx * dx + dy * dy + dz * dz)
+        if d < 1e-12:
+            continue
+        s = 1.0 / d
+        rate = (
+            (x[p, 0] - x_prev[p, 0] - x[q, 0] + x_prev[q, 0]) * dx
+            + (x[p, 1] - x_prev[p, 1] - x[q, 1] + x_prev[q, 1]) * dy
+            + (x[p, 2] - x_prev[p, 2] - x[q, 2] + x_prev[q, 2]) * dz
+        ) * s
+        alpha_tilde = compliances[e] * inv_h2
+        dl = (rest_lengths[e] - d - alpha_tilde * lam[e] - gamma * rate) / (
+            (1.0 + gamma) * w_sum + alpha_tilde
+        )
+        lam[e] += dl
+        s *= dl
+        x[p, 0] += w[p] * s * dx
+        x[p, 1] += w[p] * s * dy
+        x[p, 2] += w[p] * s * dz
+        x[q, 0] -= w[q] * s * dx
+        x[q, 1] -= w[q] * s * dy
+        x[q, 2] -= w[q] * s * dz
+
+
+@njit(cache=True, inline="always")
+def cluster_gradient(x, cluster_points, cluster_shape, start, stop):
+    """``F = sum_p x_p D_p^T`` over one cluster, as nine scalars (row major)."""
+    f00 = f01 = f02 = f10 = f11 = f12 = f20 = f21 = f22 = 0.0
+    for c in range(start, stop):
+        p = cluster_points[c]
+        x0, x1, x2 = x[p, 0], x[p, 1], x[p, 2]
+        d0, d1, d2 = cluster_shape[c, 0], cluster_shape[c, 1], cluster_shape[c, 2]
+        f00 += x0 * d0
+        f01 += x0 * d1
+        f02 += x0 * d2
+        f10 += x1 * d0
+        f11 += x1 * d1
+        f12 += x1 * d2
+        f20 += x2 * d0
+        f21 += x2 * d1
+        f22 += x2 * d2
+    return f00, f01, f02, f10, f11, f12, f20, f21, f22
+
+
+@njit(cache=True, inline="always")
+def volume_terms(f00, f01, f02, f10, f11, f12, f20, f21, f22):
+    """``det F`` and the cofactor matrix ``d det F / dF`` (nine scalars, row major)."""
+    c00 = f11 * f22 - f12 * f21
+    c01 = f12 * f20 - f10 * f22
+    c02 = f10 * f21 - f11 * f20
+    c10 = f02 * f21 - f01 * f22
+    c11 = f00 * f22 - f02 * f20
+    c12 = f01 * f20 - f00 * f21
+    c20 = f01 * f12 - f02 * f11
+    c21 = f02 * f10 - f00 * f12
+    c22 = f00 * f11 - f01 * f10
+    det = f00 * c00 + f01 * c01 + f02 * c02
+    return det, c00, c01, c02, c10, c11, c12, c20, c21, c22
+
+
+@njit(cache=True)
+def solve_cluster_volumes(
+    x, w, cluster_offsets, cluster_points, cluster_shape, compliances, lam, inv_h2
+):
+    """Volume constraints ``C_i = det F_i - 1`` per sphere cluster (one sweep).
+
+    ``grad_p C = cof(F) D_p``.
+    """
+    for i in range(cluster_offsets.shape[0] - 1):
+        if not np.isfinite(compliances[i]):
+            continue
+        start = cluster_offsets[i]
+        stop = cluster_offsets[i + 1]
+        f00, f01, f02, f10, f11, f12, f20, f21, f22 = cluster_gradient(
+            x, cluster_points, cluster_shape, start, stop
+        )
+        det, c00, c01, c02, c10, c11, c12, c20, c21, c22 = volume_terms(
+            f00, f01, f02, f10, f11, f12, f20, f21, f22
+        )
+        gradient_norm = 0.0
+        for c in range(start, stop):
+            p = cluster_points[c]
+            d0, d1, d2 = cluster_shape[c, 0], cluster_shape[c, 1], cluster_shape[c, 2]
+            g0 = c00 * d0 + c01 * d1 + c02 * d2
+            g1 = c10 * d0 + c11 * d1 + c12 * d2
+            g2 = c20 * d0 + c21 * d1 + c22 * d2
+            gradient_norm += w[p] * (g0 * g0 + g1 * g1 + g2 * g2)
+        alpha_tilde = compliances[i] * inv_h2
+        dl = xpbd_delta_lambda(det - 1.0, lam[i], gradient_norm, alpha_tilde)
+        lam[i] += dl
+        for c in range(start, stop):
+            p = cluster_points[c]
+            s = w[p] * dl
+            d0, d1, d2 = cluster_shape[c, 0], cluster_shape[c, 1], cluster_shape[c, 2]
+            x[p, 0] += s * (c00 * d0 + c01 * d1 + c02 * d2)
+            x[p, 1] += s * (c10 * d0 + c11 * d1 + c12 * d2)
+            x[p, 2] += s * (c20 * d0 + c21 * d1 + c22 * d2)
+
+
+@njit(cache=True)
+def solve_global_volume(
+    x,
+    w,
+    cluster_offsets,
+    cluster_points,
+    cluster_shape,
+    cluster_volumes,
+    compliance,
+    lam,
+    inv_h2,
+    gradient,
+):
+    """One constraint on the summed cluster volume, ``C = sum_i V_i (det F_i - 1)``.
+
+    ``lam`` is a one-element array; ``gradient`` a (P, 3) work array.
+    """
+    gradient[:, :] = 0.0
+    c_value = 0.0
+    for i in range(cluster_offsets.shape[0] - 1):
+        start = cluster_offsets[i]
+        stop = cluster_offsets[i + 1]
+        f00, f01, f02, f10, f11, f12, f20, f21, f22 = cluster_gradient(
+            x, cluster_points, cluster_shape, start, stop
+        )
+        det, c00, c01, c02, c10, c11, c12, c20, c21, c22 = volume_terms(
+            f00, f01, f02, f10, f11, f12, f20, f21, f22
+        )
+        volume = cluster_volumes[i]
+        c_value += volume * (det - 1.0)
+        for c in range(start, stop):
+            p = cluster_points[c]
+            d0, d1, d2 = cluster_shape[c, 0], cluster_shape[c, 1], cluster_shape[c, 2]
+            gradient[p, 0] += volume * (c00 * d0 + c01 * d1 + c02 * d2)
+            gradient[p, 1] += volume * (c10 * d0 + c11 * d1 + c12 * d2)
+            gradient[p, 2] += volume * (c20 * d0 + c21 * d1 + c22 * d2)
+    gradient_norm = 0.0
+    for p in range(x.shape[0]):
+        gradient_norm += w[p] * (gradient[p, 0] ** 2 + gradient[p, 1] ** 2 + gradient[p, 2] ** 2)
+    dl = xpbd_delta_lambda(c_value, lam[0], gradient_norm, compliance * inv_h2)
+    lam[0] += dl
+    for p in range(x.shape[0]):
+        for a in range(3):
+            x[p, a] += w[p] * gradient[p, a] * dl
+
+
+@njit(cache=True)
+def sphere_rotations(x, cluster_offsets, cluster_points, cluster_shape, quaternions, rotations, f):
+    """Rotation of each sphere's cluster: polar part of its deformation gradient (warm start)."""
+    for i in range(cluster_offsets.shape[0] - 1):
+        f00, f01, f02, f10, f11, f12, f20, f21, f22 = cluster_gradient(
+            x, cluster_points, cluster_shape, cluster_offsets[i], cluster_offsets[i + 1]
+        )
+        f[0, 0], f[0, 1], f[0, 2] = f00, f01, f02
+        f[1, 0], f[1, 1], f[1, 2] = f10, f11, f12
+        f[2, 0], f[2, 1], f[2, 2] = f20, f21, f22
+        extract_rotation(f, quaternions[i], rotations[i], 20)
+
+
+@njit(cache=True)
+def solve_laplacian(
+    x,
+    w,
+    centre_points,
+    neighbor_offsets,
+    neighbor_indices,
+    laplacian_rest,
+    compliances,
+    rotations,
+    lam,
+    inv_h2,
+):
+    """Rotation-aware Laplacian constraints on sphere centres (Pan eq. 9-11, momentum-safe form).
+
+    ``C_m = c_m - mean_j c_j - R_m L_m``: gradient I on sphere m, -I/n on each neighbour.
+    """
+    for m in range(centre_points.shape[0]):
+        start = neighbor_offsets[m]
+        stop = neighbor_offsets[m + 1]
+        n = stop - start
+        if n == 0 or not np.isfinite(compliances[m]):
+            continue
+        pm = centre_points[m]
+        inv_n = 1.0 / n
+        gradient_norm = w[pm]
+        for k in range(start, stop):
+            gradient_norm += w[centre_points[neighbor_indices[k]]] * inv_n * inv_n
+        alpha_tilde = compliances[m] * inv_h2
+        for a in range(3):
+            mean = 0.0
+            for k in range(start, stop):
+                mean += x[centre_points[neighbor_indices[k]], a]
+            goal = (
+                rotations[m, a, 0] * laplacian_rest[m, 0]
+                + rotations[m, a, 1] * laplacian_rest[m, 1]
+                + rotations[m, a, 2] * laplacian_rest[m, 2]
+            )
+            c_value = x[pm, a] - mean * inv_n - goal
+            dl = xpbd_delta_lambda(c_value, lam[m, a], gradient_norm, alpha_tilde)
+            lam[m, a] += dl
+            x[pm, a] += w[pm] * dl
+            for k in range(start, stop):
+                q = centre_points[neighbor_indices[k]]
+                x[q, a] -= w[q] * dl * inv_n
+
+
+@njit(cache=True)
+def solve_attachments(x, w, points, targets, compliances, lam, inv_h2):
+    """Zero-length attachments of points to targets, per axis (soft pins and grasps)."""
+    for g in range(points.shape[0]):
+        p = points[g]
+        if w[p] == 0.0:
+            continue
+        alpha_tilde = compliances[g] * inv_h2
+        for a in range(3):
+            dl = xpbd_delta_lambda(x[p, a] - targets[g, a], lam[g, a], w[p], alpha_tilde)
+            lam[g, a] += dl
+            x[p, a] += w[p] * dl
+
+
+@njit(cache=True)
+def solve_contacts(
+    x,
+    w,
+    point_radii,
+    table_on,
+    table_height,
+    tool_kinds,
+    tool_tips,
+    tool_axes,
+    tool_radii,
+    tool_lengths,
+    contact_tools,
+    contact_normals,
+    contact_depths,
+):
+    """Non-penetration of points with the table plane and probe capsules (hard, PBD).
+
+    Records per point the contact it last met (tool index, TABLE_CONTACT or NO_CONTACT), the
+    contact normal and the summed normal correction (m) for friction and reaction forces.
+    """
+    for p in range(x.shape[0]):
+        if w[p] == 0.0:
+            continue
+        r = point_radii[p]
+        if table_on:
+            depth = table_height + r - x[p, 1]
+            if depth > 0.0:
+                x[p, 1] += depth
+                contact_tools[p] = TABLE_CONTACT
+                contact_normals[p, 0] = 0.0
+                contact_normals[p, 1] = 1.0
+                contact_normals[p, 2] = 0.0
+                contact_depths[p] += depth
+        for t in range(tool_kinds.shape[0]):
+            if tool_kinds[t] != PROBE:
+                continue
+            cx, cy, cz = closest_on_segment(
+                x[p, 0], x[p, 1], x[p, 2], tool_tips[t], tool_axes[t], tool_lengths[t]
+            )
+            dx = x[p, 0] - cx
+            dy = x[p, 1] - cy
+            dz = x[p, 2] - cz
+            d = np.sqrt(dx * dx + dy * dy + dz * dz)
+            reach = tool_radii[t] + r
+            if d >= reach or d < 1e-12:
+                continue
+            depth = reach - d
+            nx, ny, nz = dx / d, dy / d, dz / d
+            x[p, 0] += depth * nx
+            x[p, 1] += depth * ny
+            x[p, 2] += depth * nz
+            contact_tools[p] = t
+            contact_normals[p, 0] = nx
+            contact_normals[p, 1] = ny
+            contact_normals[p, 2] = nz
+            contact_depths[p] += depth
+
+
+@njit(cache=True)
+def apply_friction(
+    x,
+    x_prev,
+    masses,
+    contact_tools,
+    contact_normals,
+    contact_depths,
+    tool_moves,
+    tool_friction,
+    table_friction,
+    inv_h2,
+    tool_tips,
+    force_sum,
+    torque_sum,
+):
+    """Coulomb friction on contacts (Macklin et al. 2014, position level) and the reaction.
+
+    The tangential slip relative to the contact is cancelled when below ``mu depth`` (static)
+    and shortened by ``mu depth`` otherwise. Adds the normal and friction reaction on each tool
+    to ``force_sum`` / ``torque_sum`` (N, N m).
+    """
+    for p in range(x.shape[0]):
+        t = contact_tools[p]
+        if t == NO_CONTACT:
+            continue
+        mu = table_friction
+        mx = 0.0
+        my = 0.0
+        mz = 0.0
+        if t >= 0:
+            mu = tool_friction[t]
+            mx, my, mz = tool_moves[t, 0], tool_moves[t, 1], tool_moves[t, 2]
+        nx, ny, nz = contact_normals[p, 0], contact_normals[p, 1], contact_normals[p, 2]
+        sx = x[p, 0] - x_prev[p, 0] - mx
+        sy = x[p, 1] - x_prev[p, 1] - my
+        sz = x[p, 2] - x_prev[p, 2] - mz
+        sn = sx * nx + sy * ny + sz * nz
+        tx, ty, tz = sx - sn * nx, sy - sn * ny, sz - sn * nz
+        slip = np.sqrt(tx * tx + ty * ty + tz * tz)
+        limit = mu * contact_depths[p]
+        scale = 1.0
+        if slip > limit and slip > 0.0:
+            scale = limit / slip
+        fx, fy, fz = -scale * tx, -scale * ty, -scale * tz
+        x[p, 0] += fx
+        x[p, 1] += fy
+        x[p, 2] += fz
+        if t >= 0:
+            k = masses[p] * inv_h2
+            ex = -k * (fx + contact_depths[p] * nx)
+            ey = -k * (fy + contact_depths[p] * ny)
+            ez = -k * (fz + contact_depths[p] * nz)
+            force_sum[t, 0] += ex
+            force_sum[t, 1] += ey
+            force_sum[t, 2] += ez
+            rx = x[p, 0] - tool_tips[t, 0]
+            ry = x[p, 1] - tool_tips[t, 1]
+            rz = x[p, 2] - tool_tips[t, 2]
+            torque_sum[t, 0] += ry * ez - rz * ey
+            torque_sum[t, 1] += rz * ex - rx * ez
+            torque_sum[t, 2] += rx * ey - ry * ex
+
+
+@njit(cache=True)
+def update_velocities(x, x_prev, v, w, inv_h):
+    """``v = (x - x_start) / h`` for every point (pinned ones included: moving pins move)."""
+    for p in range(x.shape[0]):
+        for k in range(3):
+            v[p, k] = (x[p, k] - x_prev[p, k]) * inv_h
+
+
+@njit(cache=True)
+def attachment_reaction(x, points, tools, lam, inv_h2, tool_tips, force_sum, torque_sum):
+    """Reaction of grasped points on their tools: ``f_tool = -lambda / h^2`` per attachment."""
+    for g in range(points.shape[0]):
+        t = tools[g]
+        p = points[g]
+        ex = -lam[g, 0] * inv_h2
+        ey = -lam[g, 1] * inv_h2
+        ez = -lam[g, 2] * inv_h2
+        force_sum[t, 0] += ex
+        force_sum[t, 1] += ey
+        force_sum[t, 2] += ez
+        rx = x[p, 0] - tool_tips[t, 0]
+        ry = x[p, 1] - tool_tips[t, 1]
+        rz = x[p, 2] - tool_tips[t, 2]
+        torque_sum[t, 0] += ry * ez - rz * ey
+        torque_sum[t, 1] += rz * ex - rx * ez
+        torque_sum[t, 2] += rx * ey - ry * ex
+
+
+@njit(cache=True)
+def advance_frame(
+    inv_masses,
+    masses,
+    point_radii,
+    link_points,
+    rest_lengths,
+    link_compliances,
+    cluster_offsets,
+    cluster_points,
+    cluster_shape,
+    cluster_volumes,
+    volume_compliances,
+    global_compliance,
+    centre_points,
+    neighbor_offsets,
+    neighbor_indices,
+    laplacian_rest,
+    laplacian_compliances,
+    gravity,
+    pin_points,
+    pin_start,
+    pin_end,
+    pin_compliances,
+    grasp_points,
+    grasp_tools,
+    grasp_offsets,
+    grasp_compliances,
+    tool_kinds,
+    tool_start,
+    tool_end,
+    tool_rotations,
+    tool_radii,
+    tool_lengths,
+    tool_friction,
+    table_on,
+    table_height,
+    table_friction,
+    dt,
+    substeps,
+    iterations,
+    beta,
+    x,
+    v,
+    quaternions,
+    rotations,
+    w,
+    x_prev,
+    lam_links,
+    lam_volumes,
+    lam_laplacian,
+    lam_global,
+    lam_pins,
+    lam_grasps,
+    pin_targets,
+    grasp_targets,
+    gradient,
+    contact_tools,
+    contact_normals,
+    contact_depths,
+    tool_tips,
+    tool_axes,
+    tool_moves,
+    f,
+    force_sum,
+    torque_sum,
+):
+    """Advance one frame of ``dt`` s in ``substeps`` XPBD substeps of ``iterations`` sweeps.
+
+    Tools and moving pins travel linearly from their start to their end pose over the frame.
+    ``force_sum`` / ``torque_sum`` receive the mean reaction on each tool over the substeps.
+    """
+    h = dt / substeps
+    inv_h = 1.0 / h
+    inv_h2 = inv_h * inv_h
+    for p in range(w.shape[0]):
+        w[p] = inv_masses[p]
+    for k in range(pin_points.shape[0]):
+        if pin_compliances[k] == 0.0:
+            w[pin_points[k]] = 0.0
+    force_sum[:, :] = 0.0
+    torque_sum[:, :] = 0.0
+    use_global = np.isfinite(global_compliance)
+    gamma = beta * inv_h
+    sphere_rotations(x, cluster_offsets, cluster_points, cluster_shape, quaternions, rotations, f)
+    for s in range(substeps):
+        alpha = (s + 1.0) / substeps
+        for t in range(tool_kinds.shape[0]):
+            for a in range(3):
+                tip = (1.0 - alpha) * tool_start[t, a] + alpha * tool_end[t, a]
+                previous = tool_start[t, a] if s == 0 else tool_tips[t, a]
+                tool_moves[t, a] = tip - previous
+                tool_tips[t, a] = tip
+                tool_axes[t, a] = tool_rotations[t, a, 1]
+        for k in range(pin_points.shape[0]):
+            for a in range(3):
+                pin_targets[k, a] = (1.0 - alpha) * pin_start[k, a] + alpha * pin_end[k, a]
+        for g in range(grasp_points.shape[0]):
+            t = grasp_tools[g]
+            for a in range(3):
+                grasp_targets[g, a] = tool_tips[t, a] + (
+                    tool_rotations[t, a, 0] * grasp_offsets[g, 0]
+                    + tool_rotations[t, a, 1] * grasp_offsets[g, 1]
+                    + tool_rotations[t, a, 2] * grasp_offsets[g, 2]
+                )
+        predict(x, v, x_prev, w, gravity, h)
+        for k in range(pin_points.shape[0]):
+            if pin_compliances[k] == 0.0:
+                for a in range(3):
+                    x[pin_points[k], a] = pin_targets[k, a]
+        lam_links[:] = 0.0
+        lam_volumes[:] = 0.0
+        lam_laplacian[:, :] = 0.0
+        lam_global[:] = 0.0
+        lam_pins[:, :] = 0.0
+        lam_grasps[:, :] = 0.0
+        contact_depths[:] = 0.0
+        contact_tools[:] = NO_CONTACT
+        for _ in range(iterations):
+            solve_links(
+                x,
+                x_prev,
+                w,
+                link_points,
+                rest_lengths,
+                link_compliances,
+                lam_links,
+                inv_h2,
+                gamma,
+            )
+            solve_cluster_volumes(
+                x,
+                w,
+                cluster_offsets,
+                cluster_points,
+                cluster_shape,
+                volume_compliances,
+                lam_volumes,
+                inv_h2,
+            )
+            solve_laplacian(
+                x,
+                w,
+                centre_points,
+                neighbor_offsets,
+                neighbor_indices,
+                laplacian_rest,
+                laplacian_compliances,
+                rotations,
+                lam_laplacian,
+                inv_h2,
+            )
+            solve_attachments(x, w, pin_points, pin_targets, pin_compliances, lam_pins, inv_h2)
+            solve_attachments(
+                x,
+                w,
+                grasp_points,
+                grasp_targets,
+                grasp_compliances,
+                lam_grasps,
+                inv_h2,
+            )
+            solve_contacts(
+                x,
+                w,
+                point_radii,
+                table_on,
+                table_height,
+                tool_kinds,
+                tool_tips,
+                tool_axes,
+                tool_radii,
+                tool_lengths,
+                contact_tools,
+                contact_normals,
+                contact_depths,
+            )
+        if use_global:
+            solve_global_volume(
+                x,
+                w,
+                cluster_offsets,
+                cluster_points,
+                cluster_shape,
+                cluster_volumes,
+                global_compliance,
+                lam_global,
+                inv_h2,
+                gradient,
+            )
+            solve_contacts(
+                x,
+                w,
+                point_radii,
+                table_on,
+                table_height,
+                tool_kinds,
+                tool_tips,
+                tool_axes,
+                tool_radii,
+                tool_lengths,
+                contact_tools,
+                contact_normals,
+                contact_depths,
+            )
+        apply_friction(
+            x,
+            x_prev,
+            masses,
+            contact_tools,
+            contact_normals,
+            contact_depths,
+            tool_moves,
+            tool_friction,
+            table_friction,
+            inv_h2,
+            tool_tips,
+            force_sum,
+            torque_sum,
+        )
+        attachment_reaction(
+            x, grasp_points, grasp_tools, lam_grasps, inv_h2, tool_tips, force_sum, torque_sum
+        )
+        update_velocities(x, x_prev, v, w, inv_h)
+    sphere_rotations(x, cluster_offsets, cluster_points, cluster_shape, quaternions, rotations, f)
+    for t in range(force_sum.shape[0]):
+        for a in range(3):
+            force_sum[t, a] /= substeps
+            torque_sum[t, a] /= substeps
+
+
+@njit(cache=True)
+def local_volume_radii(
+    x, centre_points, neighbor_offsets, neighbor_indices, rest_radii, rest_spans, touched, radii
+):
+    """Pan eq. 12 around the instruments: for each touched sphere s, ``f = (d / d')^(1/2)`` with
+    ``d = sum_j |c_j - c_s|`` over its neighbours at rest and now; s and its neighbours get
+    ``r = r0 f``. Untouched spheres keep their rest radius."""
+    for i in range(radii.shape[0]):
+        radii[i] = rest_radii[i]
+    for s in range(touched.shape[0]):
+        if not touched[s]:
+            continue
+        ps = centre_points[s]
+        span = 0.0
+        for k in range(neighbor_offsets[s], neighbor_offsets[s + 1]):
+            q = centre_points[neighbor_indices[k]]
+            span += np.sqrt(
+                (x[q, 0] - x[ps, 0]) ** 2 + (x[q, 1] - x[ps, 1]) ** 2 + (x[q, 2] - x[ps, 2]) ** 2
+            )
+        if span <= 0.0 or rest_spans[s] <= 0.0:
+            continue
+        factor = np.sqrt(rest_spans[s] / span)
+        radii[s] = rest_radii[s] * factor
+        for k in range(neighbor_offsets[s], neighbor_offsets[s + 1]):
+            j = neighbor_indices[k]
+            radii[j] = rest_radii[j] * factor

@@ -1,0 +1,209 @@
+"""SolverXPBD: advances a BodyState by one frame under a Control (docs/deformation.md)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from metacut.errors import SimulationError
+from metacut.model.body import BodyModel
+from metacut.model.control import Control
+from metacut.model.state import BodyState
+from metacut.sim.xpbd import kernels
+
+#: Compliance of a grasp attachment, m/N (1e7 N/m: a held point lags 0.1 mm under 1 kN).
+GRASP_COMPLIANCE = 1e-7
+
+
+class SolverXPBD:
+    """Extended position-based dynamics on the material points of a BodyModel.
+
+    Per substep: predict; then ``iterations`` Gauss-Seidel sweeps over links, cluster volumes,
+    the global volume, rotation-aware Laplacian coordinates, pins and grasps, and contacts;
+    then friction, velocities and link damping.
+
+    Args:
+        model: the body.
+        substeps: substeps per frame (stiffness and accuracy improve with more).
+        iterations: constraint sweeps per substep.
+        global_volume: keep the total volume with one extra constraint.
+        global_volume_weight: its bulk stiffness as a fraction of the local volume term's.
+    """
+
+    def __init__(
+        self,
+        model: BodyModel,
+        *,
+        substeps: int = 4,
+        iterations: int = 2,
+        global_volume: bool = True,
+        global_volume_weight: float = 0.1,
+    ) -> None:
+        for name, value in (("substeps", substeps), ("iterations", iterations)):
+            if not isinstance(value, (int, np.integer)) or value < 1:
+                raise SimulationError(f"{name} must be an integer >= 1, got {value!r}")
+        self.model = model
+        self.substeps = int(substeps)
+        self.iterations = int(iterations)
+        finite = np.isfinite(model.volume_compliances)
+        if global_volume and finite.any():
+            bulk = 1.0 / (model.volume_compliances[finite] * model.cluster_volumes[finite])
+            total = float(model.cluster_volumes.sum())
+            self.global_compliance = 1.0 / (global_volume_weight * float(bulk[0]) / total)
+        else:
+            self.global_compliance = np.inf
+        points = model.point_count
+        spheres = model.sphere_count
+        self._inv_masses = 1.0 / model.point_masses
+        self._w = np.empty(points)
+        self._x_prev = np.empty((points, 3))
+        self._lam_links = np.empty(model.link_count)
+        self._lam_volumes = np.empty(spheres)
+        self._lam_laplacian = np.empty((spheres, 3))
+        self._lam_global = np.empty(1)
+        self._gradient = np.empty((points, 3))
+        self._contact_tools = np.empty(points, dtype=np.int64)
+        self._contact_normals = np.zeros((points, 3))
+        self._contact_depths = np.empty(points)
+        self._f = np.empty((3, 3))
+        self._rest_spans = _neighbor_spans(model, model.point_rest_positions)
+        self._touched = np.zeros(spheres, dtype=np.bool_)
+        self._tool_start: np.ndarray | None = None
+        self._pin_start: np.ndarray | None = None
+        self._sized: tuple[int, int, int] = (-1, -1, -1)
+
+    def _size_work(self, control: Control) -> None:
+        sizes = (control.pin_points.shape[0], control.grasp_points.shape[0], control.tool_count)
+        if sizes == self._sized:
+            return
+        pins, grasps, tools = sizes
+        self._lam_pins = np.empty((pins, 3))
+        self._pin_targets = np.empty((pins, 3))
+        self._lam_grasps = np.empty((grasps, 3))
+        self._grasp_targets = np.empty((grasps, 3))
+        self._grasp_compliances = np.full(grasps, GRASP_COMPLIANCE)
+        self._tool_tips = np.empty((tools, 3))
+        self._tool_axes = np.empty((tools, 3))
+        self._tool_moves = np.empty((tools, 3))
+        if self._pin_start is None or self._pin_start.shape[0] != pins:
+            self._pin_start = control.pin_targets.copy()
+        if self._tool_start is None or self._tool_start.shape[0] != tools:
+            self._tool_start = control.tool_positions.copy()
+        self._sized = sizes
+
+    def reset(self) -> None:
+        """Forget the previous tool and pin poses (the next step starts from the control's)."""
+        self._tool_start = None
+        self._pin_start = None
+        self._sized = (-1, -1, -1)
+
+    def step(self, state_in: BodyState, state_out: BodyState, control: Control, dt: float) -> None:
+        """Advance ``state_in`` by ``dt`` s into ``state_out`` (they may be the same object)."""
+        if not (np.isfinite(dt) and dt > 0.0):
+            raise SimulationError(f"time step dt must be a finite value > 0 s, got {dt!r}")
+        if state_out is not state_in:
+            state_out.copy_from(state_in)
+        self._size_work(control)
+        model = self.model
+        tools = control.tool_count
+        if state_out.tool_forces.shape[0] != tools:
+            state_out.tool_forces = np.zeros((tools, 3))
+            state_out.tool_torques = np.zeros((tools, 3))
+        table_on = control.table_height is not None
+        kernels.advance_frame(
+            self._inv_masses,
+            model.point_masses,
+            model.point_radii,
+            model.link_points,
+            model.link_rest_lengths,
+            model.link_compliances,
+            model.cluster_offsets,
+            model.cluster_points,
+            model.cluster_shape,
+            model.cluster_volumes,
+            model.volume_compliances,
+            self.global_compliance,
+            model.sphere_centre_points,
+            model.sphere_neighbor_offsets,
+            model.sphere_neighbor_indices,
+            model.laplacian_rest,
+            model.laplacian_compliances,
+            np.asarray(control.gravity, dtype=np.float64),
+            control.pin_points,
+            self._pin_start,
+            control.pin_targets,
+            control.pin_compliances,
+            control.grasp_points,
+            control.grasp_tools,
+            control.grasp_offsets,
+            self._grasp_compliances,
+            control.tool_kinds,
+            self._tool_start,
+            control.tool_positions,
+            control.tool_rotations,
+            control.tool_radii,
+            control.tool_lengths,
+            control.tool_friction,
+            table_on,
+            float(control.table_height) if table_on else 0.0,
+            float(control.table_friction),
+            float(dt),
+            self.substeps,
+            self.iterations,
+            float(model.material.damping),
+            state_out.point_positions,
+            state_out.point_velocities,
+            state_out.sphere_quaternions,
+            state_out.sphere_rotations,
+            self._w,
+            self._x_prev,
+            self._lam_links,
+            self._lam_volumes,
+            self._lam_laplacian,
+            self._lam_global,
+            self._lam_pins,
+            self._lam_grasps,
+            self._pin_targets,
+            self._grasp_targets,
+            self._gradient,
+            self._contact_tools,
+            self._contact_normals,
+            self._contact_depths,
+            self._tool_tips,
+            self._tool_axes,
+            self._tool_moves,
+            self._f,
+            state_out.tool_forces,
+            state_out.tool_torques,
+        )
+        np.copyto(self._tool_start, control.tool_positions)
+        np.copyto(self._pin_start, control.pin_targets)
+        self._update_radii(state_out, control)
+        state_out.time = state_in.time + dt
+
+    def _update_radii(self, state: BodyState, control: Control) -> None:
+        """Pan's local volume rule on the spheres the instruments touch (eq. 12)."""
+        model = self.model
+        self._touched[:] = False
+        if np.isfinite(model.volume_compliances).any():
+            self._touched[model.point_spheres[control.grasp_points]] = True
+            contacts = self._contact_tools >= 0
+            self._touched[model.point_spheres[contacts]] = True
+        kernels.local_volume_radii(
+            state.point_positions,
+            model.sphere_centre_points,
+            model.sphere_neighbor_offsets,
+            model.sphere_neighbor_indices,
+            model.sphere_rest_radii,
+            self._rest_spans,
+            self._touched,
+            state.sphere_radii,
+        )
+
+
+def _neighbor_spans(model: BodyModel, positions: np.ndarray) -> np.ndarray:
+    """(S,) ``d(c_s) = sum_j |c_j - c_s|`` over each sphere's neighbours, m."""
+    centres = positions[model.sphere_centre_points]
+    offsets = model.sphere_neighbor_offsets
+    owner = np.repeat(np.arange(model.sphere_count), np.diff(offsets))
+    lengths = np.linalg.norm(centres[model.sphere_neighbor_indices] - centres[owner], axis=1)
+    return np.bincount(owner, weights=lengths, minlength=model.sphere_count)
