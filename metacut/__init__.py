@@ -7,21 +7,38 @@ The public API::
     organ.report(); organ.save("liver.organ")
     organ = mc.load_organ("liver.organ")
     organ = mc.default_organ()
+    sim = mc.Simulation(organ, material=mc.Material(youngs_modulus=5e3, poisson_ratio=0.45))
+    sim.pin(region=mc.Box(lower, upper)); grasper = sim.add_grasper(); sim.step()
 """
 
-from metacut.errors import BuildError, MeshError, MetacutError, OrganFileError
+from typing import Any
+
+from metacut.errors import (
+    BuildError,
+    MeshError,
+    MetacutError,
+    OrganFileError,
+    ScenarioError,
+    SimulationError,
+)
 from metacut.io.surface_mesh import SurfaceMesh, load_surface_mesh
 from metacut.model.builder import BuildParameters, build_organ
+from metacut.model.material import Material
 from metacut.model.organ import Organ, load_organ
 from metacut.version import __version__
 
 __all__ = [
+    "Box",
     "BuildError",
     "BuildParameters",
+    "Material",
     "MeshError",
     "MetacutError",
     "Organ",
     "OrganFileError",
+    "ScenarioError",
+    "Simulation",
+    "SimulationError",
     "SurfaceMesh",
     "__version__",
     "build_organ",
@@ -34,3 +51,15 @@ __all__ = [
 def default_organ(*, spheres: int = 500, seed: int = 0, quiet: bool = True) -> Organ:
     """The built-in procedural liver, built into an organ model."""
     return build_organ(None, spheres=spheres, seed=seed, quiet=quiet)
+
+
+_LAZY = {"Simulation": "metacut.simulation", "Box": "metacut.simulation"}
+
+
+def __getattr__(name: str) -> Any:
+    """Simulation and Box load on first use (they bring numba kernels)."""
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'metacut' has no attribute {name!r}")

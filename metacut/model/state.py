@@ -39,25 +39,25 @@ class BodyState:
     tool_torques: np.ndarray
     time: float = 0.0
 
-    def copy_from(self, other: BodyState) -> None:
-        """Overwrite this state with ``other`` (same sizes; no allocation)."""
+    def copy_points_from(self, other: BodyState) -> None:
+        """Overwrite the point-level state (not the derived surface) with ``other``'s."""
         for name in (
             "point_positions",
             "point_velocities",
             "sphere_quaternions",
             "sphere_rotations",
             "sphere_radii",
-            "surface_vertices",
-            "surface_normals",
         ):
             np.copyto(getattr(self, name), getattr(other, name))
-        if self.tool_forces.shape != other.tool_forces.shape:
-            self.tool_forces = other.tool_forces.copy()
-            self.tool_torques = other.tool_torques.copy()
-        else:
-            np.copyto(self.tool_forces, other.tool_forces)
-            np.copyto(self.tool_torques, other.tool_torques)
         self.time = other.time
+
+    def copy_from(self, other: BodyState) -> None:
+        """Overwrite this state with ``other`` (same sizes)."""
+        self.copy_points_from(other)
+        np.copyto(self.surface_vertices, other.surface_vertices)
+        np.copyto(self.surface_normals, other.surface_normals)
+        self.tool_forces = other.tool_forces.copy()
+        self.tool_torques = other.tool_torques.copy()
 
 
 def rest_state(

@@ -1,0 +1,1 @@
+"""XPBD solver on the material points of a body (docs/deformation.md)."""
