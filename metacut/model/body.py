@@ -25,14 +25,19 @@ from metacut.model.organ import Organ
 
 #: Measured factor between the affine link stiffness and the stiffness that reproduces E
 #: (non-affine relaxation of the network softens it); docs/deformation.md gives the fit.
-LINK_STIFFNESS_CALIBRATION = 1.0
+LINK_STIFFNESS_CALIBRATION = 3.4
 
-#: A principal spread of a sphere's neighbourhood below this fraction of its largest spread
-#: gets a pair of extent points (the thinnest always does).
-THIN_SPREAD = 0.25
+#: Material points per sphere: the centre and four extent points.
+POINTS_PER_SPHERE = 5
 
-#: Extent points of linked spheres are linked when their offset directions agree this well.
-SAME_SIDE = 0.5
+#: Unit vertices of a regular tetrahedron (fixed in the world frame: all spheres' extent points
+#: are translated copies, so links between neighbours can match them one to one).
+TETRAHEDRON = np.array([[1.0, 1.0, 1.0], [1.0, -1.0, -1.0], [-1.0, 1.0, -1.0], [-1.0, -1.0, 1.0]])
+TETRAHEDRON /= np.sqrt(3.0)
+
+#: Distance of the extent points from the centre in radii: four points of mass m/5 at
+#: distance a have second moment (4/5) m a^2 / 3 per axis = m r^2 / 5 when a^2 = 3 r^2 / 4.
+EXTENT_DISTANCE = float(np.sqrt(0.75))
 
 
 @dataclass(frozen=True, eq=False)
@@ -45,6 +50,8 @@ class BodyModel:
         point_masses: (P,) float64, kg; they sum to the organ's mass.
         point_radii: (P,) float64, m: contact radius (the ball's extent beyond the point).
         point_spheres: (P,) int64 sphere of each point.
+        point_shells: (P,) int64 surface shell (connected body) of each point.
+        shell_count: number of shells.
         sphere_point_offsets: (S + 1,) int64; sphere i owns points offsets[i]:offsets[i+1], the
             first of them its centre.
         sphere_rest_radii: (S,) float64, m.
@@ -69,6 +76,8 @@ class BodyModel:
     point_masses: np.ndarray
     point_radii: np.ndarray
     point_spheres: np.ndarray
+    point_shells: np.ndarray
+    shell_count: int
     sphere_point_offsets: np.ndarray
     sphere_rest_radii: np.ndarray
     link_points: np.ndarray
@@ -135,18 +144,17 @@ def build_body(
     offsets = organ.sphere_neighbor_offsets
     neighbors = organ.sphere_neighbor_indices
 
-    axes = [
-        _extent_axes(i, centers, radii, sphere_masses, offsets, neighbors)
-        for i in range(len(radii))
-    ]
-    counts = np.array([1 + 2 * len(a) for a in axes], dtype=np.int64)
+    counts = np.full(len(radii), POINTS_PER_SPHERE, dtype=np.int64)
     point_offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-    positions, masses, contact = _extent_points(centers, radii, sphere_masses, axes, counts)
+    positions, masses, contact = _extent_points(centers, radii, sphere_masses)
+    shells = np.unique(np.asarray(organ.sphere_shells, dtype=np.int64), return_inverse=True)[1]
     point_spheres = np.repeat(np.arange(len(radii), dtype=np.int64), counts)
 
-    link_points = _link_points(organ.link_pairs, point_offsets, positions)
-    rest_lengths = np.linalg.norm(
-        positions[link_points[:, 0]] - positions[link_points[:, 1]], axis=1
+    link_points = _link_points(organ.link_pairs, point_offsets)
+    span = positions[link_points[:, 0]] - positions[link_points[:, 1]]
+    # The kernel's own arithmetic (left to right), so the rest state is an exact equilibrium.
+    rest_lengths = np.sqrt(
+        span[:, 0] * span[:, 0] + span[:, 1] * span[:, 1] + span[:, 2] * span[:, 2]
     )
     mu = material.shear_modulus
     point_volumes = masses / density
@@ -177,6 +185,8 @@ def build_body(
         point_masses=masses,
         point_radii=contact,
         point_spheres=point_spheres,
+        point_shells=shells[point_spheres],
+        shell_count=int(shells.max()) + 1,
         sphere_point_offsets=point_offsets,
         sphere_rest_radii=radii,
         link_points=link_points,
@@ -195,93 +205,51 @@ def build_body(
     )
 
 
-def _extent_axes(
-    sphere: int,
-    centers: np.ndarray,
-    radii: np.ndarray,
-    masses: np.ndarray,
-    offsets: np.ndarray,
-    neighbors: np.ndarray,
-) -> list[np.ndarray]:
-    """Unit directions along which sphere ``sphere`` gets a pair of extent points.
-
-    The principal directions of the mass-weighted spread of the sphere and its neighbours'
-    centres, thinnest first; a direction counts as thin when its spread is below
-    ``THIN_SPREAD`` times the largest. The thinnest always counts (the medial sheet's normal);
-    a sphere with fewer than two neighbours gets all three.
-    """
-    ring = np.concatenate([[sphere], neighbors[offsets[sphere] : offsets[sphere + 1]]])
-    if len(ring) < 3:
-        return [np.eye(3)[k] for k in range(3)]
-    weights = masses[ring] / masses[ring].sum()
-    mean = weights @ centers[ring]
-    spread = centers[ring] - mean
-    covariance = (spread * weights[:, None]).T @ spread
-    values, vectors = np.linalg.eigh(covariance)
-    sigma = np.sqrt(np.maximum(values, 0.0))
-    chosen = [vectors[:, 0]]
-    if sigma[1] < THIN_SPREAD * sigma[2]:
-        chosen.append(vectors[:, 1])
-    return chosen
-
-
 def _extent_points(
-    centers: np.ndarray,
-    radii: np.ndarray,
-    masses: np.ndarray,
-    axes: list[list[np.ndarray]],
-    counts: np.ndarray,
+    centers: np.ndarray, radii: np.ndarray, masses: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Positions (P, 3), masses (P,) and contact radii (P,) of centre and extent points."""
-    total = int(counts.sum())
-    positions = np.empty((total, 3))
-    point_masses = np.empty(total)
-    contact = np.empty(total)
-    start = 0
-    for i, directions in enumerate(axes):
-        n = int(counts[i])
-        a = radii[i] * np.sqrt(n / 10.0)
-        positions[start] = centers[i]
-        contact[start] = radii[i]
-        for k, direction in enumerate(directions):
-            positions[start + 1 + 2 * k] = centers[i] + a * direction
-            positions[start + 2 + 2 * k] = centers[i] - a * direction
-        contact[start + 1 : start + n] = radii[i] - a
-        point_masses[start : start + n] = masses[i] / n
-        start += n
-    return positions, point_masses, contact
+    """Positions (5S, 3), masses (5S,) and contact radii (5S,) of centre and extent points.
+
+    Sphere i owns points 5i (centre) and 5i+1..5i+4 at ``c + a t_k`` with ``t_k`` the unit
+    vertices of a regular tetrahedron and ``a = sqrt(3/4) r``; each point has mass ``m/5``, so
+    the points' second moment is ``(m r^2 / 5) I``, that of a solid ball, in every direction.
+    """
+    count = len(radii)
+    offsets = TETRAHEDRON[None, :, :] * (EXTENT_DISTANCE * radii)[:, None, None]
+    positions = np.concatenate([centers[:, None, :], centers[:, None, :] + offsets], axis=1)
+    contact = np.concatenate(
+        [radii[:, None], np.repeat(((1.0 - EXTENT_DISTANCE) * radii)[:, None], 4, axis=1)], axis=1
+    )
+    point_masses = np.repeat(masses / POINTS_PER_SPHERE, POINTS_PER_SPHERE)
+    return (
+        np.ascontiguousarray(positions.reshape(count * POINTS_PER_SPHERE, 3)),
+        point_masses,
+        contact.reshape(-1),
+    )
 
 
-def _link_points(
-    sphere_links: np.ndarray, point_offsets: np.ndarray, positions: np.ndarray
-) -> np.ndarray:
+def _link_points(sphere_links: np.ndarray, point_offsets: np.ndarray) -> np.ndarray:
     """(L, 2) point pairs, ordered by colour (no two links of a colour share a point).
 
-    Within a sphere every pair of its points is linked. Between linked spheres i and j: centre
-    to centre, each centre to the other's extent points, and extent points on the same side
-    (offset directions with cosine above ``SAME_SIDE``). Colour order lets the Gauss-Seidel sweep
-    run links of one colour without waiting on each other (instruction-level parallelism).
+    Within a sphere every pair of its five points is linked (the sphere keeps its shape).
+    Between linked spheres i and j: centre to centre, extent point k to extent point k (their
+    tetrahedra are translated copies, so these carry bending in every direction), and the
+    centre of i to the extent points of j (diagonals that carry shear). Colour order lets the
+    Gauss-Seidel sweep run links of one colour without waiting on each other.
     """
-    pairs = []
-    for i in range(len(point_offsets) - 1):
-        own = np.arange(point_offsets[i], point_offsets[i + 1])
-        a, b = np.triu_indices(len(own), k=1)
-        pairs.append(np.stack([own[a], own[b]], axis=1))
-    for i, j in sphere_links:
-        ci, cj = point_offsets[i], point_offsets[j]
-        ei = np.arange(ci + 1, point_offsets[i + 1])
-        ej = np.arange(cj + 1, point_offsets[j + 1])
-        pairs.append(np.array([[ci, cj]]))
-        pairs.append(np.stack([np.full(len(ej), ci), ej], axis=1))
-        pairs.append(np.stack([ei, np.full(len(ei), cj)], axis=1))
-        ui = positions[ei] - positions[ci]
-        uj = positions[ej] - positions[cj]
-        ui /= np.linalg.norm(ui, axis=1, keepdims=True)
-        uj /= np.linalg.norm(uj, axis=1, keepdims=True)
-        a, b = np.nonzero(ui @ uj.T > SAME_SIDE)
-        pairs.append(np.stack([ei[a], ej[b]], axis=1))
-    links = np.concatenate(pairs).astype(np.int64)
-    colours = _edge_colours(links, len(positions))
+    own = np.triu_indices(POINTS_PER_SPHERE, k=1)
+    starts = point_offsets[:-1]
+    intra = np.stack([starts[:, None] + own[0], starts[:, None] + own[1]], axis=2).reshape(-1, 2)
+    ci = point_offsets[sphere_links[:, 0]][:, None]
+    cj = point_offsets[sphere_links[:, 1]][:, None]
+    extent = np.arange(1, POINTS_PER_SPHERE)[None, :]
+    between = [
+        np.stack([ci[:, 0], cj[:, 0]], axis=1),
+        np.stack([ci + extent, cj + extent], axis=2).reshape(-1, 2),
+        np.stack([np.broadcast_to(ci, (len(ci), 4)), cj + extent], axis=2).reshape(-1, 2),
+    ]
+    links = np.concatenate([intra, *between]).astype(np.int64)
+    colours = _edge_colours(links, int(point_offsets[-1]))
     return np.ascontiguousarray(links[np.argsort(colours, kind="stable")])
 
 

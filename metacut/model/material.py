@@ -19,14 +19,18 @@ class Material:
         poisson_ratio: nu, in [0.25, 0.5). Links alone give nu = 1/4 (a central-force network
             obeys the Cauchy relation lambda = mu); the volume term adds the rest.
         density: rho, kg/m^3, or None to keep the organ's own (the masses it was built with).
-        damping: beta, s: stiffness-proportional (Rayleigh) damping of the links. It damps
-            deformation only; rigid motion is not damped.
+        damping: rate, 1/s, at which deformation velocity decays: each substep the velocity
+            relative to the body's best rigid motion shrinks by ``exp(-damping h)``. Rigid
+            motion is not damped, and momentum is conserved.
+        link_damping: beta, s: stiffness-proportional (Rayleigh) damping of the links, for
+            tissue viscosity at high frequency (folded into the XPBD link solve).
     """
 
     youngs_modulus: float = 5e3
     poisson_ratio: float = 0.45
     density: float | None = None
-    damping: float = 0.01
+    damping: float = 3.0
+    link_damping: float = 1e-3
 
     def __post_init__(self) -> None:
         _check_positive("youngs_modulus", self.youngs_modulus, "Pa")
@@ -39,7 +43,11 @@ class Material:
             _check_positive("density", self.density, "kg/m^3")
         if not (math.isfinite(self.damping) and self.damping >= 0.0):
             raise SimulationError(
-                f"Material damping must be a finite time >= 0 s, got {self.damping!r}"
+                f"Material damping must be a finite rate >= 0 1/s, got {self.damping!r}"
+            )
+        if not (math.isfinite(self.link_damping) and self.link_damping >= 0.0):
+            raise SimulationError(
+                f"Material link_damping must be a finite time >= 0 s, got {self.link_damping!r}"
             )
 
     @property

@@ -37,10 +37,12 @@ def predict(x, v, x_prev, w, gravity, h):
 def solve_links(x, x_prev, w, link_points, rest_lengths, compliances, lam, inv_h2, gamma):
     """Distance constraints ``C = |x_p - x_q| - l`` on every link (one sweep).
 
-    With Rayleigh damping folded in (Macklin et al. 2016 eq. 26): ``gamma = beta / h`` for a
-    stiffness-proportional damping time beta, so ``dlambda = (-C - alpha~ lambda - gamma
-    grad C . (x - x_prev)) / ((1 + gamma) w_sum + alpha~)``. Rigid motion has ``grad C . dx = 0``
-    and is not damped.
+    The correction runs along the link's direction at the start of the substep, ``n0``: then
+    ``sum m x_start x dx = 0`` for every correction, so angular momentum is conserved exactly
+    (with the current direction it is kept only to first order in h). Rayleigh damping is
+    folded in (Macklin et al. 2016 eq. 26): ``gamma = beta / h`` for a stiffness-proportional
+    damping time beta, ``dlambda = (-C - alpha~ lambda - gamma n0 . (dx_p - dx_q)) /
+    ((1 + gamma) w_sum + alpha~)``; rigid motion is not damped.
     """
     for e in range(link_points.shape[0]):
         p = link_points[e, 0]
@@ -48,30 +50,32 @@ def solve_links(x, x_prev, w, link_points, rest_lengths, compliances, lam, inv_h
         w_sum = w[p] + w[q]
         if w_sum == 0.0:
             continue
+        nx = x_prev[p, 0] - x_prev[q, 0]
+        ny = x_prev[p, 1] - x_prev[q, 1]
+        nz = x_prev[p, 2] - x_prev[q, 2]
+        n = np.sqrt(nx * nx + ny * ny + nz * nz)
         dx = x[p, 0] - x[q, 0]
         dy = x[p, 1] - x[q, 1]
         dz = x[p, 2] - x[q, 2]
         d = np.sqrt(dx * dx + dy * dy + dz * dz)
-        if d < 1e-12:
+        if n < 1e-12:
             continue
-        s = 1.0 / d
-        rate = (
-            (x[p, 0] - x_prev[p, 0] - x[q, 0] + x_prev[q, 0]) * dx
-            + (x[p, 1] - x_prev[p, 1] - x[q, 1] + x_prev[q, 1]) * dy
-            + (x[p, 2] - x_prev[p, 2] - x[q, 2] + x_prev[q, 2]) * dz
-        ) * s
+        n = 1.0 / n
+        nx *= n
+        ny *= n
+        nz *= n
+        rate = (dx - nx / n) * nx + (dy - ny / n) * ny + (dz - nz / n) * nz
         alpha_tilde = compliances[e] * inv_h2
         dl = (rest_lengths[e] - d - alpha_tilde * lam[e] - gamma * rate) / (
             (1.0 + gamma) * w_sum + alpha_tilde
         )
         lam[e] += dl
-        s *= dl
-        x[p, 0] += w[p] * s * dx
-        x[p, 1] += w[p] * s * dy
-        x[p, 2] += w[p] * s * dz
-        x[q, 0] -= w[q] * s * dx
-        x[q, 1] -= w[q] * s * dy
-        x[q, 2] -= w[q] * s * dz
+        x[p, 0] += w[p] * dl * nx
+        x[p, 1] += w[p] * dl * ny
+        x[p, 2] += w[p] * dl * nz
+        x[q, 0] -= w[q] * dl * nx
+        x[q, 1] -= w[q] * dl * ny
+        x[q, 2] -= w[q] * dl * nz
 
 
 @njit(cache=True, inline="always")
@@ -111,12 +115,52 @@ def volume_terms(f00, f01, f02, f10, f11, f12, f20, f21, f22):
 
 
 @njit(cache=True)
+def cluster_cofactors(x_start, w, cluster_offsets, cluster_points, cluster_shape, cofactors, norms):
+    """Per cluster, at the start of the substep: ``cof(F)`` (S, 9) and ``sum_p w_p |cof D_p|^2``.
+
+    The volume constraints use these gradients through the substep (like the links' start
+    directions), which keeps angular momentum exactly and saves a pass per sweep.
+    """
+    for i in range(cluster_offsets.shape[0] - 1):
+        start = cluster_offsets[i]
+        stop = cluster_offsets[i + 1]
+        f00, f01, f02, f10, f11, f12, f20, f21, f22 = cluster_gradient(
+            x_start, cluster_points, cluster_shape, start, stop
+        )
+        _, c00, c01, c02, c10, c11, c12, c20, c21, c22 = volume_terms(
+            f00, f01, f02, f10, f11, f12, f20, f21, f22
+        )
+        cofactors[i, 0], cofactors[i, 1], cofactors[i, 2] = c00, c01, c02
+        cofactors[i, 3], cofactors[i, 4], cofactors[i, 5] = c10, c11, c12
+        cofactors[i, 6], cofactors[i, 7], cofactors[i, 8] = c20, c21, c22
+        total = 0.0
+        for c in range(start, stop):
+            p = cluster_points[c]
+            d0, d1, d2 = cluster_shape[c, 0], cluster_shape[c, 1], cluster_shape[c, 2]
+            g0 = c00 * d0 + c01 * d1 + c02 * d2
+            g1 = c10 * d0 + c11 * d1 + c12 * d2
+            g2 = c20 * d0 + c21 * d1 + c22 * d2
+            total += w[p] * (g0 * g0 + g1 * g1 + g2 * g2)
+        norms[i] = total
+
+
+@njit(cache=True)
 def solve_cluster_volumes(
-    x, w, cluster_offsets, cluster_points, cluster_shape, compliances, lam, inv_h2
+    x,
+    w,
+    cluster_offsets,
+    cluster_points,
+    cluster_shape,
+    rest_dets,
+    compliances,
+    cofactors,
+    norms,
+    lam,
+    inv_h2,
 ):
     """Volume constraints ``C_i = det F_i - 1`` per sphere cluster (one sweep).
 
-    ``grad_p C = cof(F) D_p``.
+    ``grad_p C = cof(F) D_p`` with ``cof`` from :func:`cluster_cofactors`.
     """
     for i in range(cluster_offsets.shape[0] - 1):
         if not np.isfinite(compliances[i]):
@@ -126,20 +170,17 @@ def solve_cluster_volumes(
         f00, f01, f02, f10, f11, f12, f20, f21, f22 = cluster_gradient(
             x, cluster_points, cluster_shape, start, stop
         )
-        det, c00, c01, c02, c10, c11, c12, c20, c21, c22 = volume_terms(
-            f00, f01, f02, f10, f11, f12, f20, f21, f22
+        det = (
+            f00 * (f11 * f22 - f12 * f21)
+            - f01 * (f10 * f22 - f12 * f20)
+            + f02 * (f10 * f21 - f11 * f20)
         )
-        gradient_norm = 0.0
-        for c in range(start, stop):
-            p = cluster_points[c]
-            d0, d1, d2 = cluster_shape[c, 0], cluster_shape[c, 1], cluster_shape[c, 2]
-            g0 = c00 * d0 + c01 * d1 + c02 * d2
-            g1 = c10 * d0 + c11 * d1 + c12 * d2
-            g2 = c20 * d0 + c21 * d1 + c22 * d2
-            gradient_norm += w[p] * (g0 * g0 + g1 * g1 + g2 * g2)
         alpha_tilde = compliances[i] * inv_h2
-        dl = xpbd_delta_lambda(det - 1.0, lam[i], gradient_norm, alpha_tilde)
+        dl = xpbd_delta_lambda(det - rest_dets[i], lam[i], norms[i], alpha_tilde)
         lam[i] += dl
+        c00, c01, c02 = cofactors[i, 0], cofactors[i, 1], cofactors[i, 2]
+        c10, c11, c12 = cofactors[i, 3], cofactors[i, 4], cofactors[i, 5]
+        c20, c21, c22 = cofactors[i, 6], cofactors[i, 7], cofactors[i, 8]
         for c in range(start, stop):
             p = cluster_points[c]
             s = w[p] * dl
@@ -156,15 +197,17 @@ def solve_global_volume(
     cluster_offsets,
     cluster_points,
     cluster_shape,
+    rest_dets,
     cluster_volumes,
+    cofactors,
     compliance,
     lam,
     inv_h2,
     gradient,
 ):
-    """One constraint on the summed cluster volume, ``C = sum_i V_i (det F_i - 1)``.
-
-    ``lam`` is a one-element array; ``gradient`` a (P, 3) work array.
+    """One constraint on the summed cluster volume, ``C = sum_i V_i (det F_i - 1)``, with the
+    gradient ``sum_i V_i cof_i D_p`` from the substep's start. ``lam`` is a one-element array;
+    ``gradient`` a (P, 3) work array.
     """
     gradient[:, :] = 0.0
     c_value = 0.0
@@ -174,11 +217,16 @@ def solve_global_volume(
         f00, f01, f02, f10, f11, f12, f20, f21, f22 = cluster_gradient(
             x, cluster_points, cluster_shape, start, stop
         )
-        det, c00, c01, c02, c10, c11, c12, c20, c21, c22 = volume_terms(
-            f00, f01, f02, f10, f11, f12, f20, f21, f22
+        det = (
+            f00 * (f11 * f22 - f12 * f21)
+            - f01 * (f10 * f22 - f12 * f20)
+            + f02 * (f10 * f21 - f11 * f20)
         )
         volume = cluster_volumes[i]
-        c_value += volume * (det - 1.0)
+        c_value += volume * (det - rest_dets[i])
+        c00, c01, c02 = cofactors[i, 0], cofactors[i, 1], cofactors[i, 2]
+        c10, c11, c12 = cofactors[i, 3], cofactors[i, 4], cofactors[i, 5]
+        c20, c21, c22 = cofactors[i, 6], cofactors[i, 7], cofactors[i, 8]
         for c in range(start, stop):
             p = cluster_points[c]
             d0, d1, d2 = cluster_shape[c, 0], cluster_shape[c, 1], cluster_shape[c, 2]
@@ -211,7 +259,9 @@ def sphere_rotations(x, cluster_offsets, cluster_points, cluster_shape, quaterni
 @njit(cache=True)
 def solve_laplacian(
     x,
+    x_start,
     w,
+    masses,
     centre_points,
     neighbor_offsets,
     neighbor_indices,
@@ -220,10 +270,15 @@ def solve_laplacian(
     rotations,
     lam,
     inv_h2,
+    moves,
 ):
-    """Rotation-aware Laplacian constraints on sphere centres (Pan eq. 9-11, momentum-safe form).
+    """Rotation-aware Laplacian constraints on sphere centres (Pan eq. 9-11).
 
-    ``C_m = c_m - mean_j c_j - R_m L_m``: gradient I on sphere m, -I/n on each neighbour.
+    ``C_m = c_m - mean_j c_j - R_m L_m`` with gradient I on sphere m and -I/n on each neighbour.
+    The goal ``R_m L_m`` turns with the neighbourhood, whose rotation depends on the positions;
+    the rotational part of each correction (about the group's centre of mass) is removed, which
+    is what that dependence contributes to first order, so the constraint exerts no net torque
+    and angular momentum is kept. ``moves`` is a (max group size, 3) work array.
     """
     for m in range(centre_points.shape[0]):
         start = neighbor_offsets[m]
@@ -234,8 +289,11 @@ def solve_laplacian(
         pm = centre_points[m]
         inv_n = 1.0 / n
         gradient_norm = w[pm]
+        pinned = w[pm] == 0.0
         for k in range(start, stop):
-            gradient_norm += w[centre_points[neighbor_indices[k]]] * inv_n * inv_n
+            wq = w[centre_points[neighbor_indices[k]]]
+            gradient_norm += wq * inv_n * inv_n
+            pinned = pinned or wq == 0.0
         alpha_tilde = compliances[m] * inv_h2
         for a in range(3):
             mean = 0.0
@@ -246,13 +304,76 @@ def solve_laplacian(
                 + rotations[m, a, 1] * laplacian_rest[m, 1]
                 + rotations[m, a, 2] * laplacian_rest[m, 2]
             )
-            c_value = x[pm, a] - mean * inv_n - goal
-            dl = xpbd_delta_lambda(c_value, lam[m, a], gradient_norm, alpha_tilde)
+            dl = xpbd_delta_lambda(
+                x[pm, a] - mean * inv_n - goal, lam[m, a], gradient_norm, alpha_tilde
+            )
             lam[m, a] += dl
-            x[pm, a] += w[pm] * dl
+            moves[0, a] = w[pm] * dl
             for k in range(start, stop):
-                q = centre_points[neighbor_indices[k]]
-                x[q, a] -= w[q] * dl * inv_n
+                moves[1 + k - start, a] = -w[centre_points[neighbor_indices[k]]] * dl * inv_n
+        if not pinned:
+            _remove_rotation(
+                x_start, masses, centre_points, neighbor_indices, pm, start, stop, moves
+            )
+        for a in range(3):
+            x[pm, a] += moves[0, a]
+            for k in range(start, stop):
+                x[centre_points[neighbor_indices[k]], a] += moves[1 + k - start, a]
+
+
+@njit(cache=True, inline="always")
+def _remove_rotation(x, masses, centre_points, neighbor_indices, pm, start, stop, moves):
+    """Subtract from ``moves`` (rows: sphere m, then its neighbours) the rigid rotation about
+    the group's centre of mass that carries the same angular momentum (positions at the start
+    of the substep, so the removal is exact in the discrete momentum)."""
+    total = masses[pm]
+    cx = masses[pm] * x[pm, 0]
+    cy = masses[pm] * x[pm, 1]
+    cz = masses[pm] * x[pm, 2]
+    for k in range(start, stop):
+        q = centre_points[neighbor_indices[k]]
+        total += masses[q]
+        cx += masses[q] * x[q, 0]
+        cy += masses[q] * x[q, 1]
+        cz += masses[q] * x[q, 2]
+    cx /= total
+    cy /= total
+    cz /= total
+    tx = ty = tz = 0.0
+    i00 = i01 = i02 = i11 = i12 = i22 = 0.0
+    for row in range(stop - start + 1):
+        q = pm if row == 0 else centre_points[neighbor_indices[start + row - 1]]
+        m = masses[q]
+        rx, ry, rz = x[q, 0] - cx, x[q, 1] - cy, x[q, 2] - cz
+        dx, dy, dz = moves[row, 0], moves[row, 1], moves[row, 2]
+        tx += m * (ry * dz - rz * dy)
+        ty += m * (rz * dx - rx * dz)
+        tz += m * (rx * dy - ry * dx)
+        r2 = rx * rx + ry * ry + rz * rz
+        i00 += m * (r2 - rx * rx)
+        i01 -= m * rx * ry
+        i02 -= m * rx * rz
+        i11 += m * (r2 - ry * ry)
+        i12 -= m * ry * rz
+        i22 += m * (r2 - rz * rz)
+    c00 = i11 * i22 - i12 * i12
+    c01 = i02 * i12 - i01 * i22
+    c02 = i01 * i12 - i02 * i11
+    c11 = i00 * i22 - i02 * i02
+    c12 = i01 * i02 - i00 * i12
+    c22 = i00 * i11 - i01 * i01
+    det = i00 * c00 + i01 * c01 + i02 * c02
+    if not det > 1e-300:
+        return
+    ox = (c00 * tx + c01 * ty + c02 * tz) / det
+    oy = (c01 * tx + c11 * ty + c12 * tz) / det
+    oz = (c02 * tx + c12 * ty + c22 * tz) / det
+    for row in range(stop - start + 1):
+        q = pm if row == 0 else centre_points[neighbor_indices[start + row - 1]]
+        rx, ry, rz = x[q, 0] - cx, x[q, 1] - cy, x[q, 2] - cz
+        moves[row, 0] -= oy * rz - oz * ry
+        moves[row, 1] -= oz * rx - ox * rz
+        moves[row, 2] -= ox * ry - oy * rx
 
 
 @njit(cache=True)
@@ -401,6 +522,76 @@ def update_velocities(x, x_prev, v, w, inv_h):
 
 
 @njit(cache=True)
+def damp_deformation(x, v, masses, w, point_shells, shell_count, factor, shell_sums):
+    """Damp each shell's velocities toward its best rigid motion: ``v <- v_r + factor (v - v_r)``.
+
+    ``v_r = v_cm + omega x (x - x_cm)`` with ``omega = I^-1 L`` (mass-weighted fit over all
+    points, pinned ones included). Linear and angular momentum of each shell are unchanged, and
+    a rigid motion is not damped at all. ``shell_sums`` is a (shells, 22) work array.
+    """
+    shell_sums[:, :] = 0.0
+    for p in range(x.shape[0]):
+        s = point_shells[p]
+        m = masses[p]
+        shell_sums[s, 0] += m
+        for a in range(3):
+            shell_sums[s, 1 + a] += m * x[p, a]
+            shell_sums[s, 4 + a] += m * v[p, a]
+    for s in range(shell_count):
+        total = shell_sums[s, 0]
+        for a in range(6):
+            shell_sums[s, 1 + a] /= total
+    for p in range(x.shape[0]):
+        s = point_shells[p]
+        m = masses[p]
+        rx = x[p, 0] - shell_sums[s, 1]
+        ry = x[p, 1] - shell_sums[s, 2]
+        rz = x[p, 2] - shell_sums[s, 3]
+        ux = v[p, 0] - shell_sums[s, 4]
+        uy = v[p, 1] - shell_sums[s, 5]
+        uz = v[p, 2] - shell_sums[s, 6]
+        shell_sums[s, 7] += m * (ry * uz - rz * uy)
+        shell_sums[s, 8] += m * (rz * ux - rx * uz)
+        shell_sums[s, 9] += m * (rx * uy - ry * ux)
+        r2 = rx * rx + ry * ry + rz * rz
+        shell_sums[s, 10] += m * (r2 - rx * rx)
+        shell_sums[s, 11] -= m * rx * ry
+        shell_sums[s, 12] -= m * rx * rz
+        shell_sums[s, 13] += m * (r2 - ry * ry)
+        shell_sums[s, 14] -= m * ry * rz
+        shell_sums[s, 15] += m * (r2 - rz * rz)
+    for s in range(shell_count):
+        i00, i01, i02 = shell_sums[s, 10], shell_sums[s, 11], shell_sums[s, 12]
+        i11, i12, i22 = shell_sums[s, 13], shell_sums[s, 14], shell_sums[s, 15]
+        c00 = i11 * i22 - i12 * i12
+        c01 = i02 * i12 - i01 * i22
+        c02 = i01 * i12 - i02 * i11
+        c11 = i00 * i22 - i02 * i02
+        c12 = i01 * i02 - i00 * i12
+        c22 = i00 * i11 - i01 * i01
+        det = i00 * c00 + i01 * c01 + i02 * c02
+        lx, ly, lz = shell_sums[s, 7], shell_sums[s, 8], shell_sums[s, 9]
+        if det > 1e-300:
+            shell_sums[s, 16] = (c00 * lx + c01 * ly + c02 * lz) / det
+            shell_sums[s, 17] = (c01 * lx + c11 * ly + c12 * lz) / det
+            shell_sums[s, 18] = (c02 * lx + c12 * ly + c22 * lz) / det
+    for p in range(x.shape[0]):
+        if w[p] == 0.0:
+            continue
+        s = point_shells[p]
+        rx = x[p, 0] - shell_sums[s, 1]
+        ry = x[p, 1] - shell_sums[s, 2]
+        rz = x[p, 2] - shell_sums[s, 3]
+        ox, oy, oz = shell_sums[s, 16], shell_sums[s, 17], shell_sums[s, 18]
+        vx = shell_sums[s, 4] + oy * rz - oz * ry
+        vy = shell_sums[s, 5] + oz * rx - ox * rz
+        vz = shell_sums[s, 6] + ox * ry - oy * rx
+        v[p, 0] = vx + factor * (v[p, 0] - vx)
+        v[p, 1] = vy + factor * (v[p, 1] - vy)
+        v[p, 2] = vz + factor * (v[p, 2] - vz)
+
+
+@njit(cache=True)
 def attachment_reaction(x, points, tools, lam, inv_h2, tool_tips, force_sum, torque_sum):
     """Reaction of grasped points on their tools: ``f_tool = -lambda / h^2`` per attachment."""
     for g in range(points.shape[0]):
@@ -432,6 +623,7 @@ def advance_frame(
     cluster_points,
     cluster_shape,
     cluster_volumes,
+    rest_dets,
     volume_compliances,
     global_compliance,
     centre_points,
@@ -458,10 +650,13 @@ def advance_frame(
     table_on,
     table_height,
     table_friction,
+    point_shells,
+    shell_count,
     dt,
     substeps,
     iterations,
     beta,
+    damping_rate,
     x,
     v,
     quaternions,
@@ -484,6 +679,10 @@ def advance_frame(
     tool_axes,
     tool_moves,
     f,
+    shell_sums,
+    laplacian_moves,
+    cofactors,
+    cofactor_norms,
     force_sum,
     torque_sum,
 ):
@@ -504,6 +703,7 @@ def advance_frame(
     torque_sum[:, :] = 0.0
     use_global = np.isfinite(global_compliance)
     gamma = beta * inv_h
+    decay = np.exp(-damping_rate * h)
     sphere_rotations(x, cluster_offsets, cluster_points, cluster_shape, quaternions, rotations, f)
     for s in range(substeps):
         alpha = (s + 1.0) / substeps
@@ -538,6 +738,9 @@ def advance_frame(
         lam_grasps[:, :] = 0.0
         contact_depths[:] = 0.0
         contact_tools[:] = NO_CONTACT
+        cluster_cofactors(
+            x_prev, w, cluster_offsets, cluster_points, cluster_shape, cofactors, cofactor_norms
+        )
         for _ in range(iterations):
             solve_links(
                 x,
@@ -556,13 +759,18 @@ def advance_frame(
                 cluster_offsets,
                 cluster_points,
                 cluster_shape,
+                rest_dets,
                 volume_compliances,
+                cofactors,
+                cofactor_norms,
                 lam_volumes,
                 inv_h2,
             )
             solve_laplacian(
                 x,
+                x_prev,
                 w,
+                masses,
                 centre_points,
                 neighbor_offsets,
                 neighbor_indices,
@@ -571,6 +779,7 @@ def advance_frame(
                 rotations,
                 lam_laplacian,
                 inv_h2,
+                laplacian_moves,
             )
             solve_attachments(x, w, pin_points, pin_targets, pin_compliances, lam_pins, inv_h2)
             solve_attachments(
@@ -604,7 +813,9 @@ def advance_frame(
                 cluster_offsets,
                 cluster_points,
                 cluster_shape,
+                rest_dets,
                 cluster_volumes,
+                cofactors,
                 global_compliance,
                 lam_global,
                 inv_h2,
@@ -644,6 +855,8 @@ def advance_frame(
             x, grasp_points, grasp_tools, lam_grasps, inv_h2, tool_tips, force_sum, torque_sum
         )
         update_velocities(x, x_prev, v, w, inv_h)
+        if damping_rate > 0.0:
+            damp_deformation(x, v, masses, w, point_shells, shell_count, decay, shell_sums)
     sphere_rotations(x, cluster_offsets, cluster_points, cluster_shape, quaternions, rotations, f)
     for t in range(force_sum.shape[0]):
         for a in range(3):
@@ -677,3 +890,39 @@ def local_volume_radii(
         for k in range(neighbor_offsets[s], neighbor_offsets[s + 1]):
             j = neighbor_indices[k]
             radii[j] = rest_radii[j] * factor
+
+
+@njit(cache=True)
+def rest_measures(
+    x,
+    cluster_offsets,
+    cluster_points,
+    cluster_shape,
+    centre_points,
+    neighbor_offsets,
+    neighbor_indices,
+    rest_dets,
+    laplacian_rest,
+):
+    """``det F`` of every cluster and the Laplacian offsets at ``x``, with the very arithmetic
+    of the constraint kernels, so that the rest state is an exact equilibrium (no drift)."""
+    for i in range(cluster_offsets.shape[0] - 1):
+        f00, f01, f02, f10, f11, f12, f20, f21, f22 = cluster_gradient(
+            x, cluster_points, cluster_shape, cluster_offsets[i], cluster_offsets[i + 1]
+        )
+        rest_dets[i] = (
+            f00 * (f11 * f22 - f12 * f21)
+            - f01 * (f10 * f22 - f12 * f20)
+            + f02 * (f10 * f21 - f11 * f20)
+        )
+    for m in range(centre_points.shape[0]):
+        start = neighbor_offsets[m]
+        stop = neighbor_offsets[m + 1]
+        for a in range(3):
+            laplacian_rest[m, a] = 0.0
+            if stop == start:
+                continue
+            mean = 0.0
+            for k in range(start, stop):
+                mean += x[centre_points[neighbor_indices[k]], a]
+            laplacian_rest[m, a] = x[centre_points[m], a] - mean * (1.0 / (stop - start))

@@ -65,8 +65,26 @@ class SolverXPBD:
         self._contact_normals = np.zeros((points, 3))
         self._contact_depths = np.empty(points)
         self._f = np.empty((3, 3))
+        self._shell_sums = np.empty((model.shell_count, 22))
+        group = int(np.diff(model.sphere_neighbor_offsets).max(initial=0)) + 1
+        self._laplacian_moves = np.empty((group, 3))
+        self._cofactors = np.empty((spheres, 9))
+        self._cofactor_norms = np.empty(spheres)
         self._rest_spans = _neighbor_spans(model, model.point_rest_positions)
         self._touched = np.zeros(spheres, dtype=np.bool_)
+        self._rest_dets = np.empty(spheres)
+        self._laplacian_rest = np.empty((spheres, 3))
+        kernels.rest_measures(
+            model.point_rest_positions,
+            model.cluster_offsets,
+            model.cluster_points,
+            model.cluster_shape,
+            model.sphere_centre_points,
+            model.sphere_neighbor_offsets,
+            model.sphere_neighbor_indices,
+            self._rest_dets,
+            self._laplacian_rest,
+        )
         self._tool_start: np.ndarray | None = None
         self._pin_start: np.ndarray | None = None
         self._sized: tuple[int, int, int] = (-1, -1, -1)
@@ -120,12 +138,13 @@ class SolverXPBD:
             model.cluster_points,
             model.cluster_shape,
             model.cluster_volumes,
+            self._rest_dets,
             model.volume_compliances,
             self.global_compliance,
             model.sphere_centre_points,
             model.sphere_neighbor_offsets,
             model.sphere_neighbor_indices,
-            model.laplacian_rest,
+            self._laplacian_rest,
             model.laplacian_compliances,
             np.asarray(control.gravity, dtype=np.float64),
             control.pin_points,
@@ -146,9 +165,12 @@ class SolverXPBD:
             table_on,
             float(control.table_height) if table_on else 0.0,
             float(control.table_friction),
+            model.point_shells,
+            model.shell_count,
             float(dt),
             self.substeps,
             self.iterations,
+            float(model.material.link_damping),
             float(model.material.damping),
             state_out.point_positions,
             state_out.point_velocities,
@@ -172,6 +194,10 @@ class SolverXPBD:
             self._tool_axes,
             self._tool_moves,
             self._f,
+            self._shell_sums,
+            self._laplacian_moves,
+            self._cofactors,
+            self._cofactor_norms,
             state_out.tool_forces,
             state_out.tool_torques,
         )
