@@ -83,6 +83,48 @@ def _parser() -> argparse.ArgumentParser:
     demo.add_argument("--spheres", type=int, default=500)
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--quiet", action="store_true")
+
+    run = sub.add_parser(
+        "run", help="run a scenario file headless: metrics.csv, summary.json, final surface OBJ"
+    )
+    run.add_argument("scenario", help="scenario .toml file (docs/scenario.md)")
+    run.add_argument("--out", required=True, help="output folder (created)")
+    run.add_argument(
+        "--frames", type=int, help="run this many frames instead of the scenario's duration"
+    )
+    run.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+    view = sub.add_parser(
+        "view",
+        help="watch the simulation live in a polyscope window, or render one frame (--screenshot)",
+    )
+    view.add_argument(
+        "organ", nargs="?", help=".organ file (omitted: the scenario's organ, or the built-in one)"
+    )
+    view.add_argument(
+        "--scenario", help="scenario .toml: its set-up, and its keyframes drive the instruments"
+    )
+    view.add_argument(
+        "--screenshot",
+        metavar="PNG",
+        help="simulate --frames frames headless, render one frame offscreen to this PNG, exit",
+    )
+    view.add_argument(
+        "--frames",
+        type=int,
+        help="frames to simulate before the screenshot (default 30); live: close after this many",
+    )
+    view.add_argument(
+        "--size", default="1280x720", help="window / image size WIDTHxHEIGHT (default 1280x720)"
+    )
+    view.add_argument("--spheres", action="store_true", help="show the spheres at their radii")
+    view.add_argument("--links", action="store_true", help="show the links between the points")
+    view.add_argument(
+        "--no-surface", action="store_true", help="hide the surface (to see the spheres, links)"
+    )
+    view.add_argument(
+        "--opacity", type=float, default=1.0, help="surface opacity, 0.1..1 (default 1)"
+    )
+    view.add_argument("--paused", action="store_true", help="live: start paused")
     return parser
 
 
@@ -167,7 +209,163 @@ def _cmd_demo(args: argparse.Namespace) -> None:
     )
 
 
-COMMANDS = {"build": _cmd_build, "inspect": _cmd_inspect, "export": _cmd_export, "demo": _cmd_demo}
+def _cmd_run(args: argparse.Namespace) -> None:
+    from metacut.scenario import load_scenario
+    from metacut.scenario_run import run_scenario
+
+    scenario = load_scenario(args.scenario)
+    if args.frames is not None:
+        if args.frames < 1:
+            raise MetacutError(f"--frames must be a whole number >= 1, got {args.frames}.")
+        scenario = scenario.with_frames(args.frames)
+    result = run_scenario(scenario, args.out, progress=not args.quiet)
+    if not args.quiet:
+        summary = result.summary
+        print(
+            f"scenario {args.scenario}: {result.frames} frames, {summary['simulated_time_s']:.4g} s "
+            f"simulated in {summary['wall_time_s']:.3g} s (median {summary['frame_ms_median']:.3g} "
+            f"ms, p99 {summary['frame_ms_p99']:.3g} ms per frame)"
+        )
+        print(
+            f"  final volume change {summary['final_volume_change_rel']:+.3%}, max displacement "
+            f"{summary['final_max_displacement_m']:.4g} m"
+        )
+        written = [result.metrics_path, result.summary_path, *result.surface_paths]
+        print("wrote " + ", ".join(str(path) for path in written))
+
+
+VIEW_SCREENSHOT_FRAMES = 30
+"""Frames ``metacut view --screenshot`` simulates before rendering, unless --frames says."""
+
+
+def _cmd_view(args: argparse.Namespace) -> None:
+    from metacut.viewer.viewer import play
+    from metacut.viewer.viewer_null import ViewerNull
+    from metacut.viewer.viewer_polyscope import (
+        ViewerPolyscope,
+        import_polyscope,
+        init_backend,
+        save_screenshot,
+    )
+
+    size = _window_size(args.size)
+    if args.frames is not None and args.frames < 0:
+        raise MetacutError(f"--frames must be a whole number >= 0, got {args.frames}.")
+    if args.organ is not None and args.scenario is not None:
+        raise MetacutError(
+            f"give the organ either as ORGAN ({args.organ}) or in the scenario's organ key "
+            f"({args.scenario}), not both."
+        )
+    if not 0.1 <= args.opacity <= 1.0:
+        raise MetacutError(f"--opacity must be in 0.1..1, got {args.opacity}.")
+    if args.screenshot is not None and Path(args.screenshot).suffix.lower() != ".png":
+        raise MetacutError(f"--screenshot writes a PNG: name it NAME.png (got {args.screenshot}).")
+    # Refuse early, before the organ is built, where no window or offscreen backend can be had.
+    import_polyscope()
+    init_backend(offscreen=args.screenshot is not None, window_size=size)
+    sim, driver, grasper = _view_simulation(args)
+    if args.screenshot is not None:
+        frames = VIEW_SCREENSHOT_FRAMES if args.frames is None else args.frames
+        play(sim, ViewerNull(check=False), frames=frames, driver=driver)
+        path = save_screenshot(
+            sim,
+            args.screenshot,
+            window_size=size,
+            show_surface=not args.no_surface,
+            show_spheres=args.spheres,
+            show_links=args.links,
+            surface_opacity=args.opacity,
+        )
+        print(f"wrote {path} ({size[0]}x{size[1]} px, frame {sim.frame}, t = {sim.time:.3f} s)")
+        return
+    viewer = ViewerPolyscope(
+        window_size=size,
+        show_surface=not args.no_surface,
+        show_spheres=args.spheres,
+        show_links=args.links,
+        surface_opacity=args.opacity,
+        paused=args.paused,
+        grasper=grasper,
+    )
+    play(sim, viewer, frames=args.frames, driver=driver)
+
+
+def _window_size(text: str) -> tuple[int, int]:
+    width, _, height = text.lower().partition("x")
+    if not (width.isdigit() and height.isdigit()) or not (
+        16 <= int(width) <= 16384 and 16 <= int(height) <= 16384
+    ):
+        raise MetacutError(
+            f"--size must be WIDTHxHEIGHT in pixels, each 16..16384 (like 1280x720), got {text!r}."
+        )
+    return int(width), int(height)
+
+
+def _view_simulation(args: argparse.Namespace) -> tuple[Any, Any, Any]:
+    """The simulation to view, the driver of its instruments (None: the mouse) and the grasper
+    the mouse drags (None: a scenario drives the instruments).
+
+    Without a scenario the organ hangs from its highest tenth (as a liver from its ligaments)
+    over a table at its lowest point, with one grasper 2 cm above it for the mouse.
+    """
+    from metacut.model.organ import load_organ
+    from metacut.simulation import Simulation
+
+    if args.scenario is not None:
+        from metacut.scenario import load_scenario
+
+        scenario = load_scenario(args.scenario)
+        sim, driver = _scenario_simulation(scenario)
+        grasper = None if sim.tools else sim.add_grasper(jaw_radius=0.01)
+        return sim, driver, grasper
+    if args.organ is None:
+        import metacut
+
+        organ = metacut.default_organ(quiet=True)
+    else:
+        organ = load_organ(args.organ)
+    sim = Simulation(organ)
+    _hang_from_top(sim)
+    rest = sim.model.point_rest_positions
+    low, high = rest.min(axis=0), rest.max(axis=0)
+    sim.set_table(float(low[1]) - 0.001)
+    above = [0.5 * (low[0] + high[0]), high[1] + 0.02, 0.5 * (low[2] + high[2])]
+    grasper = sim.add_grasper(jaw_radius=0.01, position=above)
+    return sim, None, grasper
+
+
+def _hang_from_top(sim: Any) -> None:
+    """Pin the material in the middle half (x, z) of the organ's highest tenth."""
+    from metacut.simulation import Box
+
+    rest = sim.model.point_rest_positions
+    low, high = rest.min(axis=0), rest.max(axis=0)
+    centre, half = 0.5 * (low + high), 0.25 * (high - low)
+    lower = [centre[0] - half[0], high[1] - 0.1 * (high[1] - low[1]), centre[2] - half[2]]
+    upper = [centre[0] + half[0], high[1], centre[2] + half[2]]
+    try:
+        sim.pin(region=Box(lower, upper))
+    except MetacutError:  # nothing in the middle: the whole top tenth
+        sim.pin(region=Box([low[0], lower[1], low[2]], high))
+
+
+def _scenario_simulation(scenario: Any) -> tuple[Any, Any]:
+    """The scenario's simulation with its instruments, and the driver that sets them from the
+    keyframes before each step (at ``sim.frame``, so a reset replays the scenario)."""
+    from metacut.scenario_run import scenario_driver, scenario_simulation
+
+    sim = scenario_simulation(scenario)
+    return sim, scenario_driver(scenario, sim)
+
+
+COMMANDS = {
+    "build": _cmd_build,
+    "inspect": _cmd_inspect,
+    "export": _cmd_export,
+    "demo": _cmd_demo,
+    "run": _cmd_run,
+    "view": _cmd_view,
+}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -483,6 +483,7 @@ class Simulation:
             if velocities.shape != positions.shape or not np.isfinite(velocities).all():
                 raise SimulationError(f"velocities must be finite with shape {positions.shape}")
             self.state.point_velocities[:] = velocities
+        self.solver.update_frames(self.state)
         self._skin()
 
     # -- read-out -------------------------------------------------------------------------

@@ -523,15 +523,22 @@ def update_velocities(x, x_prev, v, w, inv_h):
 
 @njit(cache=True)
 def damp_deformation(x, v, masses, w, point_shells, shell_count, factor, shell_sums):
-    """Damp each shell's velocities toward its best rigid motion: ``v <- v_r + factor (v - v_r)``.
+    """Damp each shell's velocities toward its rigid motion: ``v <- v_r + factor (v - v_r)``.
 
-    ``v_r = v_cm + omega x (x - x_cm)`` with ``omega = I^-1 L`` (mass-weighted fit over all
-    points, pinned ones included). Linear and angular momentum of each shell are unchanged, and
-    a rigid motion is not damped at all. ``shell_sums`` is a (shells, 22) work array.
+    ``v_r = v_cm + omega x (x - x_cm)`` with ``omega = I^-1 L``, fitted (mass-weighted) over the
+    shell's points, or over its pinned points only when it has any (a pinned body's only rigid
+    motion is that of its pins: a body hanging still is damped toward rest, not toward a
+    swing). A free shell keeps its linear and angular momentum and its rigid motion exactly.
+    ``shell_sums`` is a (shells, 22) work array.
     """
     shell_sums[:, :] = 0.0
     for p in range(x.shape[0]):
+        if w[p] == 0.0:
+            shell_sums[point_shells[p], 19] = 1.0
+    for p in range(x.shape[0]):
         s = point_shells[p]
+        if shell_sums[s, 19] > 0.0 and w[p] != 0.0:
+            continue
         m = masses[p]
         shell_sums[s, 0] += m
         for a in range(3):
@@ -543,6 +550,8 @@ def damp_deformation(x, v, masses, w, point_shells, shell_count, factor, shell_s
             shell_sums[s, 1 + a] /= total
     for p in range(x.shape[0]):
         s = point_shells[p]
+        if shell_sums[s, 19] > 0.0 and w[p] != 0.0:
+            continue
         m = masses[p]
         rx = x[p, 0] - shell_sums[s, 1]
         ry = x[p, 1] - shell_sums[s, 2]
@@ -866,16 +875,12 @@ def advance_frame(
 
 @njit(cache=True)
 def local_volume_radii(
-    x, centre_points, neighbor_offsets, neighbor_indices, rest_radii, rest_spans, touched, radii
+    x, centre_points, neighbor_offsets, neighbor_indices, rest_radii, rest_spans, radii
 ):
-    """Pan eq. 12 around the instruments: for each touched sphere s, ``f = (d / d')^(1/2)`` with
-    ``d = sum_j |c_j - c_s|`` over its neighbours at rest and now; s and its neighbours get
-    ``r = r0 f``. Untouched spheres keep their rest radius."""
-    for i in range(radii.shape[0]):
-        radii[i] = rest_radii[i]
-    for s in range(touched.shape[0]):
-        if not touched[s]:
-            continue
+    """Pan eq. 12 at every sphere: ``r = r0 (d / d')^(1/2)`` with ``d = sum_j |c_j - c_s|`` over
+    its neighbours at rest and now; compressed neighbourhoods bulge, stretched ones thin."""
+    for s in range(radii.shape[0]):
+        radii[s] = rest_radii[s]
         ps = centre_points[s]
         span = 0.0
         for k in range(neighbor_offsets[s], neighbor_offsets[s + 1]):
@@ -883,13 +888,8 @@ def local_volume_radii(
             span += np.sqrt(
                 (x[q, 0] - x[ps, 0]) ** 2 + (x[q, 1] - x[ps, 1]) ** 2 + (x[q, 2] - x[ps, 2]) ** 2
             )
-        if span <= 0.0 or rest_spans[s] <= 0.0:
-            continue
-        factor = np.sqrt(rest_spans[s] / span)
-        radii[s] = rest_radii[s] * factor
-        for k in range(neighbor_offsets[s], neighbor_offsets[s + 1]):
-            j = neighbor_indices[k]
-            radii[j] = rest_radii[j] * factor
+        if span > 0.0 and rest_spans[s] > 0.0:
+            radii[s] = rest_radii[s] * np.sqrt(rest_spans[s] / span)
 
 
 @njit(cache=True)

@@ -71,7 +71,6 @@ class SolverXPBD:
         self._cofactors = np.empty((spheres, 9))
         self._cofactor_norms = np.empty(spheres)
         self._rest_spans = _neighbor_spans(model, model.point_rest_positions)
-        self._touched = np.zeros(spheres, dtype=np.bool_)
         self._rest_dets = np.empty(spheres)
         self._laplacian_rest = np.empty((spheres, 3))
         kernels.rest_measures(
@@ -203,17 +202,27 @@ class SolverXPBD:
         )
         np.copyto(self._tool_start, control.tool_positions)
         np.copyto(self._pin_start, control.pin_targets)
-        self._update_radii(state_out, control)
+        self._update_radii(state_out)
         state_out.time = state_in.time + dt
 
-    def _update_radii(self, state: BodyState, control: Control) -> None:
-        """Pan's local volume rule on the spheres the instruments touch (eq. 12)."""
+    def update_frames(self, state: BodyState) -> None:
+        """Recompute the sphere rotations of ``state`` from its point positions."""
         model = self.model
-        self._touched[:] = False
-        if np.isfinite(model.volume_compliances).any():
-            self._touched[model.point_spheres[control.grasp_points]] = True
-            contacts = self._contact_tools >= 0
-            self._touched[model.point_spheres[contacts]] = True
+        kernels.sphere_rotations(
+            state.point_positions,
+            model.cluster_offsets,
+            model.cluster_points,
+            model.cluster_shape,
+            state.sphere_quaternions,
+            state.sphere_rotations,
+            self._f,
+        )
+
+    def _update_radii(self, state: BodyState) -> None:
+        """Pan's local volume rule (eq. 12), at every sphere when volume preservation is on."""
+        model = self.model
+        if not np.isfinite(model.volume_compliances).any():
+            return
         kernels.local_volume_radii(
             state.point_positions,
             model.sphere_centre_points,
@@ -221,7 +230,6 @@ class SolverXPBD:
             model.sphere_neighbor_indices,
             model.sphere_rest_radii,
             self._rest_spans,
-            self._touched,
             state.sphere_radii,
         )
 

@@ -1,0 +1,70 @@
+"""Static equilibrium of the linearised sphere model (test oracle; numpy/scipy, slow, exact).
+
+The XPBD solver converges, as substeps shrink, to the equilibrium of the model's constraint
+energies: links ``(1/2) k (|x_p - x_q| - l)^2`` and cluster volumes ``(1/2) K V (det F - 1)^2``.
+Linearised at rest these are ``(1/2) k (n . (u_p - u_q))^2`` and ``(1/2) (1/alpha) (sum_p D_p .
+u_p)^2`` (``d det F = tr dF = sum_p D_p . u_p``); this module assembles that stiffness and solves
+``K u = f`` for gravity with clamped points. It checks what the *model* means (its Young's
+modulus and Poisson ratio), independently of how far the dynamic solver has converged. The
+Laplacian term is left out (compare with ``laplacian_weight=0``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as sla
+
+from metacut.model.body import BodyModel
+
+
+def stiffness_matrix(model: BodyModel, *, volume: bool = True) -> sp.csr_matrix:
+    """(3P, 3P) stiffness of links (and cluster volumes) at rest, N/m."""
+    x = model.point_rest_positions
+    points = model.point_count
+    p, q = model.link_points[:, 0], model.link_points[:, 1]
+    d = x[q] - x[p]
+    n = d / np.linalg.norm(d, axis=1)[:, None]
+    k = 1.0 / model.link_compliances
+    rows, cols, vals = [], [], []
+    for a in range(3):
+        for b in range(3):
+            kab = k * n[:, a] * n[:, b]
+            for i, j, sign in ((p, p, 1.0), (q, q, 1.0), (p, q, -1.0), (q, p, -1.0)):
+                rows.append(3 * i + a)
+                cols.append(3 * j + b)
+                vals.append(sign * kab)
+    if volume:
+        for i in np.flatnonzero(np.isfinite(model.volume_compliances)):
+            members = model.cluster_points[model.cluster_offsets[i] : model.cluster_offsets[i + 1]]
+            shape = model.cluster_shape[model.cluster_offsets[i] : model.cluster_offsets[i + 1]]
+            dofs = (3 * members[:, None] + np.arange(3)).ravel()
+            g = shape.ravel()
+            rows.append(np.repeat(dofs, len(dofs)))
+            cols.append(np.tile(dofs, len(dofs)))
+            vals.append(np.outer(g, g).ravel() / model.volume_compliances[i])
+    matrix = sp.coo_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+        shape=(3 * points, 3 * points),
+    )
+    return matrix.tocsr()
+
+
+def static_displacement(
+    model: BodyModel,
+    fixed: np.ndarray,
+    *,
+    gravity: tuple[float, float, float] = (0.0, -9.81, 0.0),
+    forces: np.ndarray | None = None,
+    volume: bool = True,
+) -> np.ndarray:
+    """(P, 3) displacement of the material points, m, under gravity and optional point forces
+    (P, 3) N, with the points ``fixed`` (P,) bool held at rest."""
+    load = model.point_masses[:, None] * np.asarray(gravity, dtype=np.float64)[None, :]
+    if forces is not None:
+        load = load + forces
+    free = np.repeat(~np.asarray(fixed, dtype=bool), 3)
+    matrix = stiffness_matrix(model, volume=volume)
+    u = np.zeros(3 * model.point_count)
+    u[free] = sla.spsolve(matrix[free][:, free].tocsc(), load.ravel()[free])
+    return u.reshape(-1, 3)
