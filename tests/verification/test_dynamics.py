@@ -63,7 +63,7 @@ def _pull(organ: mc.Organ, *, volume_preservation: bool) -> tuple[mc.Simulation,
     grasper = sim.add_grasper(jaw_radius=0.02, position=tip)
     assert grasper.close() > 0
     for frame in range(1, 121):
-        grasper.move_to(tip + [0.2 * length * min(1.0, frame / 90), 0.0, 0.0])
+        grasper.move_to(tip + np.array([0.2 * length * min(1.0, frame / 90), 0.0, 0.0]))
         sim.step()
     return sim, sim.surface_volume() / organ.surface.volume() - 1.0
 
@@ -91,7 +91,7 @@ def test_grasped_points_follow_the_jaws_and_the_organ_returns_to_rest_after_rele
     offsets = rest[held] - tip
     forces = []
     for pull in (0.01, 0.02, 0.03):
-        target = tip + [pull, 0.0, 0.01]
+        target = tip + np.array([pull, 0.0, 0.01])
         for _ in range(60):
             grasper.move_to(target)
             sim.step()
@@ -114,9 +114,9 @@ def test_the_probe_pushes_the_organ_and_feels_it_push_back(small_organ):
     rest = sim.model.point_rest_positions
     sim.pin(region=mc.Box(rest.min(axis=0) - 1.0, [1.0, rest[:, 1].min() + 0.01, 1.0]))
     top = rest[np.argmax(rest[:, 1])]
-    probe = sim.add_probe(radius=0.005, length=0.1, position=top + [0.0, 0.05, 0.0])
+    probe = sim.add_probe(radius=0.005, length=0.1, position=top + np.array([0.0, 0.05, 0.0]))
     for frame in range(1, 91):
-        probe.move_to(top + [0.0, 0.05 - 0.06 * min(1.0, frame / 60), 0.0])
+        probe.move_to(top + np.array([0.0, 0.05 - 0.06 * min(1.0, frame / 60), 0.0]))
         sim.step()
     assert probe.force[1] > 0.0  # pushed up by the organ it presses down on
     radii = sim.model.point_radii

@@ -1,0 +1,88 @@
+"""What the material parameters mean: Euler-Bernoulli beam and plate, Poisson ratio, and the
+dynamic solver's convergence to the model's equilibrium (docs/deformation.md)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import metacut as mc
+from tests.reference.network_static import static_displacement
+from tests.verification.conftest import box_organ
+
+STIFF = mc.Material(youngs_modulus=2.94e7, poisson_ratio=0.45, density=1000.0)
+LENGTH, THICKNESS, CLAMP = 1.0, 0.1, 0.05
+
+
+def _cantilever_ratio(width: float, spheres: int) -> float:
+    """Tip sag of the clamped box model / Euler-Bernoulli ``q L^4 / (8 E I)``."""
+    organ = box_organ(LENGTH, THICKNESS, width, spheres=spheres)
+    model = mc.Simulation(organ, material=STIFF, laplacian_weight=0.0).model
+    rest = model.point_rest_positions
+    u = static_displacement(model, rest[:, 0] < CLAMP)
+    tip = rest[:, 0] > LENGTH - 0.05
+    sag = -u[tip, 1].mean()
+    # Free length beyond the clamp box; q = rho g A, I = w t^3 / 12.
+    free = LENGTH - CLAMP
+    q = STIFF.density * 9.81 * THICKNESS * width
+    inertia = width * THICKNESS**3 / 12.0
+    return sag / (q * free**4 / (8.0 * STIFF.youngs_modulus * inertia))
+
+
+def test_cantilever_beam_deflects_as_euler_bernoulli_predicts():
+    # Square 1 m x 10 cm beam, sag/L = 5 %: measured 0.85 (docs/deformation.md).
+    assert _cantilever_ratio(THICKNESS, 200) == pytest.approx(1.0, abs=0.3)
+
+
+def test_thin_plate_deflects_as_euler_bernoulli_predicts():
+    # Width 5 x thickness: the medial spheres form one layer (a centre-only model has no
+    # bending stiffness across it). Measured 1.14.
+    assert _cantilever_ratio(5.0 * THICKNESS, 300) == pytest.approx(1.0, abs=0.3)
+
+
+def _lateral_contraction(volume_preservation: bool) -> float:
+    """Effective Poisson ratio of a bar pulled along x by end forces (lateral faces free)."""
+    organ = box_organ(0.4, 0.1, 0.1, spheres=200)
+    model = mc.Simulation(
+        organ, material=STIFF, laplacian_weight=0.0, volume_preservation=volume_preservation
+    ).model
+    rest = model.point_rest_positions
+    fixed = rest[:, 0] < 0.02
+    forces = np.zeros_like(rest)
+    end = rest[:, 0] > 0.38
+    forces[end, 0] = 1.0 / end.sum()
+    u = static_displacement(model, fixed, gravity=(0.0, 0.0, 0.0), forces=forces)
+    middle = (rest[:, 0] > 0.15) & (rest[:, 0] < 0.25)
+    fit = np.polyfit(rest[middle, 0], u[middle, 0], 1)[0]
+    lateral_y = np.polyfit(rest[middle, 1], u[middle, 1], 1)[0]
+    lateral_z = np.polyfit(rest[middle, 2], u[middle, 2], 1)[0]
+    return -0.5 * (lateral_y + lateral_z) / fit
+
+
+def test_poisson_ratio_comes_from_the_volume_term():
+    with_volume = _lateral_contraction(True)
+    links_only = _lateral_contraction(False)
+    # Links alone give a Cauchy-like network (nu near 1/4 if isotropic and affine; this one
+    # relaxes to 0.14); the volume term raises it (to 0.19; 0.45 asked: a known gap, see
+    # docs/deformation.md).
+    assert 0.1 < links_only < 0.3
+    assert with_volume > links_only + 0.03
+    assert with_volume < 0.5
+
+
+def test_dynamic_solver_settles_at_the_model_equilibrium(small_organ):
+    material = mc.Material(youngs_modulus=5e3, poisson_ratio=0.45, density=1060.0, damping=10.0)
+    sim = mc.Simulation(
+        small_organ, material=material, gravity=(0.0, -1.0, 0.0), laplacian_weight=0.0
+    )
+    rest = sim.model.point_rest_positions
+    top = rest[:, 1].max() - 0.02
+    lower = rest.min(axis=0) - 1.0
+    lower[1] = top
+    sim.pin(region=mc.Box(lower, rest.max(axis=0) + 1.0))
+    sim.step(180)
+    expected = static_displacement(sim.model, rest[:, 1] >= top, gravity=(0.0, -1.0, 0.0))
+    error = np.linalg.norm(sim.point_positions() - rest - expected) / np.linalg.norm(expected)
+    # At tissue stiffness 4 substeps x 2 sweeps are close to converged; the rest is the
+    # geometric nonlinearity and XPBD's residual (measured 0.11 on the SOFA liver).
+    assert error < 0.2
