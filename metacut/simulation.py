@@ -325,6 +325,8 @@ class Simulation:
         control.tool_lengths = np.append(control.tool_lengths, length)
         control.tool_friction = np.append(control.tool_friction, friction)
         self.tools.append(tool)
+        self.state.tool_forces = np.zeros((len(self.tools), 3))
+        self.state.tool_torques = np.zeros((len(self.tools), 3))
         self.solver.reset()
 
     def _rebuild_pins(self) -> None:

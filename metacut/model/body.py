@@ -59,7 +59,7 @@ class BodyModel:
         link_rest_lengths: (L,) float64, m.
         link_compliances: (L,) float64, m/N (1 / stiffness).
         cluster_offsets: (S + 1,) int64 CSR over cluster_points: sphere i's cluster is its own
-            points and its neighbours' points.
+            five points and its neighbours' centres.
         cluster_points: (C,) int64.
         cluster_shape: (C, 3) float64, 1/m: ``D_p = m_p A^-1 (X_p - X_bar)``, so that the
             cluster's deformation gradient is ``F = sum_p x_p D_p^T``.
@@ -271,13 +271,11 @@ def _edge_colours(links: np.ndarray, point_count: int) -> np.ndarray:
 def _clusters(
     point_offsets: np.ndarray, offsets: np.ndarray, neighbors: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """CSR of each sphere's cluster: its own points, then its neighbours' points."""
+    """CSR of each sphere's cluster: its own five points, then its neighbours' centres."""
     members = []
     for i in range(len(point_offsets) - 1):
-        spheres = np.concatenate([[i], neighbors[offsets[i] : offsets[i + 1]]])
-        members.append(
-            np.concatenate([np.arange(point_offsets[s], point_offsets[s + 1]) for s in spheres])
-        )
+        own = np.arange(point_offsets[i], point_offsets[i + 1])
+        members.append(np.concatenate([own, point_offsets[neighbors[offsets[i] : offsets[i + 1]]]]))
     cluster_offsets = np.concatenate([[0], np.cumsum([len(m) for m in members])]).astype(np.int64)
     return cluster_offsets, np.concatenate(members).astype(np.int64)
 

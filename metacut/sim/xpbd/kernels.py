@@ -750,7 +750,7 @@ def advance_frame(
         cluster_cofactors(
             x_prev, w, cluster_offsets, cluster_points, cluster_shape, cofactors, cofactor_norms
         )
-        for _ in range(iterations):
+        for sweep in range(iterations):
             solve_links(
                 x,
                 x_prev,
@@ -775,21 +775,22 @@ def advance_frame(
                 lam_volumes,
                 inv_h2,
             )
-            solve_laplacian(
-                x,
-                x_prev,
-                w,
-                masses,
-                centre_points,
-                neighbor_offsets,
-                neighbor_indices,
-                laplacian_rest,
-                laplacian_compliances,
-                rotations,
-                lam_laplacian,
-                inv_h2,
-                laplacian_moves,
-            )
+            if sweep == 0:
+                solve_laplacian(
+                    x,
+                    x_prev,
+                    w,
+                    masses,
+                    centre_points,
+                    neighbor_offsets,
+                    neighbor_indices,
+                    laplacian_rest,
+                    laplacian_compliances,
+                    rotations,
+                    lam_laplacian,
+                    inv_h2,
+                    laplacian_moves,
+                )
             solve_attachments(x, w, pin_points, pin_targets, pin_compliances, lam_pins, inv_h2)
             solve_attachments(
                 x,
@@ -815,7 +816,7 @@ def advance_frame(
                 contact_normals,
                 contact_depths,
             )
-        if use_global:
+        if use_global and s == substeps - 1:
             solve_global_volume(
                 x,
                 w,
