@@ -57,8 +57,11 @@ def _dense_organ(organ, faces_wanted: int):
         if abs(len(faces) - faces_wanted) < 0.03 * faces_wanted:
             break
     dense = dataclasses.replace(
-        surface, vertices=np.asarray(vertices), faces=np.asarray(faces, dtype=np.int64),
-        corner_uvs=None, texture=None,
+        surface,
+        vertices=np.asarray(vertices),
+        faces=np.asarray(faces, dtype=np.int64),
+        corner_uvs=None,
+        texture=None,
     )
     query = SurfaceQuery(surface.vertices, surface.faces)
     indices, weights = bind_skin(dense.vertices, organ.sphere_centers, organ.sphere_radii, query)

@@ -34,37 +34,47 @@ def predict(x, v, x_prev, w, gravity, h):
 
 
 @njit(cache=True)
-def solve_links(x, x_prev, w, link_points, rest_lengths, compliances, lam, inv_h2, gamma):
+def link_directions(x_start, link_points, directions):
+    """Unit direction and length of every link at the start of the substep: (L, 4)."""
+    for e in range(link_points.shape[0]):
+        p = link_points[e, 0]
+        q = link_points[e, 1]
+        nx = x_start[p, 0] - x_start[q, 0]
+        ny = x_start[p, 1] - x_start[q, 1]
+        nz = x_start[p, 2] - x_start[q, 2]
+        n = np.sqrt(nx * nx + ny * ny + nz * nz)
+        inv = 1.0 / n if n > 1e-12 else 0.0
+        directions[e, 0] = nx * inv
+        directions[e, 1] = ny * inv
+        directions[e, 2] = nz * inv
+        directions[e, 3] = n
+
+
+@njit(cache=True)
+def solve_links(x, w, link_points, rest_lengths, compliances, directions, lam, inv_h2, gamma):
     """Distance constraints ``C = |x_p - x_q| - l`` on every link (one sweep).
 
-    The correction runs along the link's direction at the start of the substep, ``n0``: then
-    ``sum m x_start x dx = 0`` for every correction, so angular momentum is conserved exactly
-    (with the current direction it is kept only to first order in h). Rayleigh damping is
-    folded in (Macklin et al. 2016 eq. 26): ``gamma = beta / h`` for a stiffness-proportional
-    damping time beta, ``dlambda = (-C - alpha~ lambda - gamma n0 . (dx_p - dx_q)) /
-    ((1 + gamma) w_sum + alpha~)``; rigid motion is not damped.
+    The correction runs along the link's direction at the start of the substep, ``n0``
+    (:func:`link_directions`): then ``sum m x_start x dx = 0`` for every correction, so angular
+    momentum is conserved exactly (with the current direction it is kept only to first order in
+    h). Rayleigh damping is folded in (Macklin et al. 2016 eq. 26): ``gamma = beta / h`` for a
+    stiffness-proportional damping time beta, ``dlambda = (-C - alpha~ lambda - gamma n0 .
+    (dx_p - dx_q)) / ((1 + gamma) w_sum + alpha~)``; rigid motion is not damped.
     """
     for e in range(link_points.shape[0]):
         p = link_points[e, 0]
         q = link_points[e, 1]
         w_sum = w[p] + w[q]
-        if w_sum == 0.0:
+        if w_sum == 0.0 or directions[e, 3] == 0.0:
             continue
-        nx = x_prev[p, 0] - x_prev[q, 0]
-        ny = x_prev[p, 1] - x_prev[q, 1]
-        nz = x_prev[p, 2] - x_prev[q, 2]
-        n = np.sqrt(nx * nx + ny * ny + nz * nz)
+        nx = directions[e, 0]
+        ny = directions[e, 1]
+        nz = directions[e, 2]
         dx = x[p, 0] - x[q, 0]
         dy = x[p, 1] - x[q, 1]
         dz = x[p, 2] - x[q, 2]
         d = np.sqrt(dx * dx + dy * dy + dz * dz)
-        if n < 1e-12:
-            continue
-        n = 1.0 / n
-        nx *= n
-        ny *= n
-        nz *= n
-        rate = (dx - nx / n) * nx + (dy - ny / n) * ny + (dz - nz / n) * nz
+        rate = dx * nx + dy * ny + dz * nz - directions[e, 3]
         alpha_tilde = compliances[e] * inv_h2
         dl = (rest_lengths[e] - d - alpha_tilde * lam[e] - gamma * rate) / (
             (1.0 + gamma) * w_sum + alpha_tilde
@@ -692,6 +702,7 @@ def advance_frame(
     laplacian_moves,
     cofactors,
     cofactor_norms,
+    link_dirs,
     force_sum,
     torque_sum,
 ):
@@ -747,17 +758,18 @@ def advance_frame(
         lam_grasps[:, :] = 0.0
         contact_depths[:] = 0.0
         contact_tools[:] = NO_CONTACT
+        link_directions(x_prev, link_points, link_dirs)
         cluster_cofactors(
             x_prev, w, cluster_offsets, cluster_points, cluster_shape, cofactors, cofactor_norms
         )
         for sweep in range(iterations):
             solve_links(
                 x,
-                x_prev,
                 w,
                 link_points,
                 rest_lengths,
                 link_compliances,
+                link_dirs,
                 lam_links,
                 inv_h2,
                 gamma,
