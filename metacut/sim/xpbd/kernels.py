@@ -34,28 +34,14 @@ def predict(x, v, x_prev, w, gravity, h):
 
 
 @njit(cache=True)
-def link_directions(x_start, link_points, directions):
-    """Unit direction and length of every link at the start of the substep: (L, 4)."""
-    for e in range(link_points.shape[0]):
-        p = link_points[e, 0]
-        q = link_points[e, 1]
-        nx = x_start[p, 0] - x_start[q, 0]
-        ny = x_start[p, 1] - x_start[q, 1]
-        nz = x_start[p, 2] - x_start[q, 2]
-        n = np.sqrt(nx * nx + ny * ny + nz * nz)
-        inv = 1.0 / n if n > 1e-12 else 0.0
-        directions[e, 0] = nx * inv
-        directions[e, 1] = ny * inv
-        directions[e, 2] = nz * inv
-        directions[e, 3] = n
-
-
-@njit(cache=True)
-def solve_links(x, w, link_points, rest_lengths, compliances, directions, lam, inv_h2, gamma):
+def solve_links(
+    x, x_start, w, link_points, rest_lengths, compliances, directions, lam, inv_h2, gamma, first
+):
     """Distance constraints ``C = |x_p - x_q| - l`` on every link (one sweep).
 
     The correction runs along the link's direction at the start of the substep, ``n0``
-    (:func:`link_directions`): then ``sum m x_start x dx = 0`` for every correction, so angular
+    (computed in the ``first`` sweep of the substep and kept in ``directions`` (L, 4): unit
+    vector and length): then ``sum m x_start x dx = 0`` for every correction, so angular
     momentum is conserved exactly (with the current direction it is kept only to first order in
     h). Rayleigh damping is folded in (Macklin et al. 2016 eq. 26): ``gamma = beta / h`` for a
     stiffness-proportional damping time beta, ``dlambda = (-C - alpha~ lambda - gamma n0 .
@@ -64,6 +50,16 @@ def solve_links(x, w, link_points, rest_lengths, compliances, directions, lam, i
     for e in range(link_points.shape[0]):
         p = link_points[e, 0]
         q = link_points[e, 1]
+        if first:
+            sx = x_start[p, 0] - x_start[q, 0]
+            sy = x_start[p, 1] - x_start[q, 1]
+            sz = x_start[p, 2] - x_start[q, 2]
+            n = np.sqrt(sx * sx + sy * sy + sz * sz)
+            inv = 1.0 / n if n > 1e-12 else 0.0
+            directions[e, 0] = sx * inv
+            directions[e, 1] = sy * inv
+            directions[e, 2] = sz * inv
+            directions[e, 3] = n
         w_sum = w[p] + w[q]
         if w_sum == 0.0 or directions[e, 3] == 0.0:
             continue
@@ -758,13 +754,13 @@ def advance_frame(
         lam_grasps[:, :] = 0.0
         contact_depths[:] = 0.0
         contact_tools[:] = NO_CONTACT
-        link_directions(x_prev, link_points, link_dirs)
         cluster_cofactors(
             x_prev, w, cluster_offsets, cluster_points, cluster_shape, cofactors, cofactor_norms
         )
         for sweep in range(iterations):
             solve_links(
                 x,
+                x_prev,
                 w,
                 link_points,
                 rest_lengths,
@@ -773,6 +769,7 @@ def advance_frame(
                 lam_links,
                 inv_h2,
                 gamma,
+                sweep == 0,
             )
             solve_cluster_volumes(
                 x,
@@ -828,7 +825,7 @@ def advance_frame(
                 contact_normals,
                 contact_depths,
             )
-        if use_global and s == substeps - 1:
+        if use_global:
             solve_global_volume(
                 x,
                 w,

@@ -18,8 +18,8 @@ class SolverXPBD:
     """Extended position-based dynamics on the material points of a BodyModel.
 
     Per substep: predict; then ``iterations`` Gauss-Seidel sweeps over links, cluster volumes,
-    rotation-aware Laplacian coordinates, pins and grasps, and contacts; the global volume
-    once per frame (last substep); then friction, velocities and deformation damping.
+    rotation-aware Laplacian coordinates (first sweep), pins and grasps, and contacts; the
+    global volume; then friction, velocities and deformation damping.
 
     Args:
         model: the body.
