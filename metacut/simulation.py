@@ -243,24 +243,45 @@ class Simulation:
 
     # -- set-up ---------------------------------------------------------------------------
 
-    def pin(self, *, region: Box, compliance: float = 0.0) -> Pin:
-        """Hold the material points whose rest position lies in ``region``.
+    def pin(
+        self,
+        *,
+        region: Box | None = None,
+        spheres: Sequence[int] | np.ndarray | None = None,
+        compliance: float = 0.0,
+    ) -> Pin:
+        """Hold material points: those whose rest position lies in ``region``, or all the points
+        of the given ``spheres`` (indices into the organ's spheres). Exactly one of the two.
 
         Args:
             region: axis-aligned box, m.
+            spheres: sphere indices.
             compliance: 0 for a hard pin, else m/N of a soft attachment (1 / stiffness).
         """
-        if not isinstance(region, Box):
-            raise SimulationError(f"pin region must be a metacut.Box, got {type(region).__name__}")
+        if (region is None) == (spheres is None):
+            raise SimulationError("pin needs exactly one of region=Box(...) or spheres=[...]")
         compliance = _positive("pin compliance", compliance, "m/N", allow_zero=True)
-        points = np.flatnonzero(region.contains(self.model.point_rest_positions))
-        if points.size == 0:
-            rest = self.model.point_rest_positions
-            raise SimulationError(
-                f"pin box {region.lower.tolist()}..{region.upper.tolist()} m holds no material "
-                f"point; the organ's points span {rest.min(axis=0).round(4).tolist()}.."
-                f"{rest.max(axis=0).round(4).tolist()} m"
-            )
+        if spheres is not None:
+            chosen = np.asarray(spheres, dtype=np.int64).ravel()
+            if chosen.size == 0 or chosen.min() < 0 or chosen.max() >= self.model.sphere_count:
+                raise SimulationError(
+                    f"pin spheres must be indices in [0, {self.model.sphere_count}), got "
+                    f"{chosen.size} indices"
+                )
+            points = np.flatnonzero(np.isin(self.model.point_spheres, chosen))
+        else:
+            if not isinstance(region, Box):
+                raise SimulationError(
+                    f"pin region must be a metacut.Box, got {type(region).__name__}"
+                )
+            points = np.flatnonzero(region.contains(self.model.point_rest_positions))
+            if points.size == 0:
+                rest = self.model.point_rest_positions
+                raise SimulationError(
+                    f"pin box {region.lower.tolist()}..{region.upper.tolist()} m holds no "
+                    f"material point; the organ's points span "
+                    f"{rest.min(axis=0).round(4).tolist()}..{rest.max(axis=0).round(4).tolist()} m"
+                )
         pin = Pin(self, points.astype(np.int64), compliance)
         self.pins.append(pin)
         self._rebuild_pins()

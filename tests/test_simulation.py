@@ -1,0 +1,106 @@
+"""The Simulation facade: set-up, read-out and clear errors on bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import metacut as mc
+from metacut.errors import SimulationError
+
+
+@pytest.fixture(scope="module")
+def organ() -> mc.Organ:
+    return mc.default_organ(spheres=60)
+
+
+def test_read_out_shapes_units_and_stage_timers(organ):
+    sim = mc.Simulation(organ)
+    grasper = sim.add_grasper()
+    assert grasper.force.shape == (3,) and np.all(grasper.force == 0.0)
+    sim.step(2)
+    assert sim.frame == 2 and sim.time == pytest.approx(2.0 / 60.0)
+    assert set(sim.timers) == {"instruments", "solver", "skinning"}
+    assert all(t >= 0.0 for t in sim.timers.values())
+    assert sim.surface_vertices().shape == organ.surface.vertices.shape
+    normals = sim.surface_normals()
+    assert np.allclose(np.linalg.norm(normals, axis=1), 1.0)
+    assert sim.sphere_centers().shape == (organ.sphere_count, 3)
+    assert sim.point_positions().shape == (5 * organ.sphere_count, 3)
+    # Masses are the organ's, split over five points per sphere.
+    assert sim.model.total_mass == pytest.approx(organ.sphere_masses.sum(), rel=1e-12)
+
+
+def test_pins_by_box_or_by_spheres(organ):
+    sim = mc.Simulation(organ)
+    pin = sim.pin(spheres=[0, 3])
+    assert set(sim.model.point_spheres[pin.points]) == {0, 3}
+    rest = sim.model.point_rest_positions
+    centre = organ.sphere_centers[10]
+    box = sim.pin(region=mc.Box(centre - 0.005, centre + 0.005))
+    assert box.points.size > 0
+    assert np.all(np.abs(rest[box.points] - centre) <= 0.005)
+    sim.step()
+    assert np.array_equal(sim.point_positions()[pin.points], rest[pin.points])
+    pin.move_by([0.0, 0.01, 0.0])
+    sim.step()
+    assert np.allclose(sim.point_positions()[pin.points], rest[pin.points] + [0.0, 0.01, 0.0])
+
+
+@pytest.mark.parametrize(
+    ("call", "message"),
+    [
+        (lambda s: s.pin(region=mc.Box([5, 5, 5], [6, 6, 6])), r"holds no material point"),
+        (lambda s: s.pin(), r"exactly one of region"),
+        (lambda s: s.pin(spheres=[10_000]), r"pin spheres must be indices in \[0, 60\)"),
+        (lambda s: s.add_grasper(jaw_radius=-1.0), r"jaw_radius must be a finite value > 0 m"),
+        (lambda s: s.add_probe(radius=float("nan")), r"probe radius must be a finite value > 0"),
+        (lambda s: s.set_table(float("inf")), r"table height must be a finite number"),
+        (lambda s: s.add_grasper().move_to([0, 0]), r"tool position must be 3 finite numbers"),
+        (
+            lambda s: s.add_grasper().move_to([0, 0, 0], np.eye(3) * 2),
+            r"rotation must be a proper rotation",
+        ),
+    ],
+)
+def test_bad_set_up_is_refused_with_a_message(organ, call, message):
+    sim = mc.Simulation(organ)
+    with pytest.raises(SimulationError, match=message):
+        call(sim)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"youngs_modulus": 0.0}, r"youngs_modulus must be a finite value > 0 Pa, got 0.0"),
+        ({"poisson_ratio": 0.5}, r"poisson_ratio must be in \[0.25, 0.5\), got 0.5"),
+        ({"poisson_ratio": 0.1}, r"poisson_ratio must be in \[0.25, 0.5\)"),
+        ({"density": -1.0}, r"density must be a finite value > 0 kg/m\^3"),
+        ({"damping": -1.0}, r"damping must be a finite rate >= 0 1/s"),
+    ],
+)
+def test_bad_material_is_refused_with_a_message(kwargs, message):
+    with pytest.raises(SimulationError, match=message):
+        mc.Material(**kwargs)
+
+
+def test_bad_solver_settings_and_boxes_are_refused(organ):
+    with pytest.raises(SimulationError, match=r"substeps must be an integer >= 1, got 0"):
+        mc.Simulation(organ, substeps=0)
+    with pytest.raises(SimulationError, match=r"frame_dt must be a finite value > 0 s"):
+        mc.Simulation(organ, frame_dt=0.0)
+    with pytest.raises(SimulationError, match=r"Box upper .* is below lower"):
+        mc.Box([0, 0, 0], [1, -1, 1])
+    with pytest.raises(SimulationError, match=r"needs an Organ"):
+        mc.Simulation("liver.organ")
+
+
+def test_reset_returns_to_rest_and_opens_the_graspers(organ):
+    sim = mc.Simulation(organ)
+    grasper = sim.add_grasper(position=organ.sphere_centers[0])
+    assert grasper.close() > 0
+    sim.step(5)
+    sim.reset()
+    assert not grasper.is_closed and grasper.grasped_points.size == 0
+    assert np.array_equal(sim.point_positions(), sim.model.point_rest_positions)
+    assert sim.frame == 0 and sim.time == 0.0
