@@ -40,8 +40,8 @@ def solve_links(
     """Distance constraints ``C = |x_p - x_q| - l`` on every link (one sweep).
 
     The correction runs along the link's direction at the start of the substep, ``n0``
-    (computed in the ``first`` sweep of the substep and kept in ``directions`` (L, 4): unit
-    vector and length): then ``sum m x_start x dx = 0`` for every correction, so angular
+    (computed in the ``first`` sweep of the substep and kept in ``directions`` (L, 5): the start
+    difference ``s``, the inverse XPBD denominator for ``g = s / l``, and ``1 / l``): then ``sum m x_start x dx = 0`` for every correction, so angular
     momentum is conserved exactly (with the current direction it is kept only to first order in
     h). Rayleigh damping is folded in (Macklin et al. 2016 eq. 26): ``gamma = beta / h`` for a
     stiffness-proportional damping time beta, ``dlambda = (-C - alpha~ lambda - gamma n0 .
@@ -51,30 +51,36 @@ def solve_links(
         p = link_points[e, 0]
         q = link_points[e, 1]
         if first:
+            inv = 1.0 / rest_lengths[e]
             sx = x_start[p, 0] - x_start[q, 0]
             sy = x_start[p, 1] - x_start[q, 1]
             sz = x_start[p, 2] - x_start[q, 2]
-            n = np.sqrt(sx * sx + sy * sy + sz * sz)
-            inv = 1.0 / n if n > 1e-12 else 0.0
-            directions[e, 0] = sx * inv
-            directions[e, 1] = sy * inv
-            directions[e, 2] = sz * inv
-            directions[e, 3] = n
-        w_sum = w[p] + w[q]
-        if w_sum == 0.0 or directions[e, 3] == 0.0:
+            directions[e, 0] = sx
+            directions[e, 1] = sy
+            directions[e, 2] = sz
+            g2 = (sx * sx + sy * sy + sz * sz) * inv * inv
+            denominator = (1.0 + gamma) * (w[p] + w[q]) * g2 + compliances[e] * inv_h2
+            directions[e, 3] = 1.0 / denominator if g2 > 1e-24 and denominator > 0.0 else 0.0
+            directions[e, 4] = inv
+        inverse_denominator = directions[e, 3]
+        if inverse_denominator == 0.0:
             continue
-        nx = directions[e, 0]
-        ny = directions[e, 1]
-        nz = directions[e, 2]
+        inv = directions[e, 4]
+        sx = directions[e, 0]
+        sy = directions[e, 1]
+        sz = directions[e, 2]
+        nx = sx * inv
+        ny = sy * inv
+        nz = sz * inv
         dx = x[p, 0] - x[q, 0]
         dy = x[p, 1] - x[q, 1]
         dz = x[p, 2] - x[q, 2]
         d = np.sqrt(dx * dx + dy * dy + dz * dz)
-        rate = dx * nx + dy * ny + dz * nz - directions[e, 3]
+        # g = (x_p - x_q)_start / l: parallel to the start direction and |g| ~ 1 without a square
+        # root; |g|^2 enters the denominator, g . (change since the start) the damping rate.
+        rate = (dx - sx) * nx + (dy - sy) * ny + (dz - sz) * nz
         alpha_tilde = compliances[e] * inv_h2
-        dl = (rest_lengths[e] - d - alpha_tilde * lam[e] - gamma * rate) / (
-            (1.0 + gamma) * w_sum + alpha_tilde
-        )
+        dl = (rest_lengths[e] - d - alpha_tilde * lam[e] - gamma * rate) * inverse_denominator
         lam[e] += dl
         x[p, 0] += w[p] * dl * nx
         x[p, 1] += w[p] * dl * ny

@@ -70,7 +70,7 @@ class SolverXPBD:
         self._laplacian_moves = np.empty((group, 3))
         self._cofactors = np.empty((spheres, 9))
         self._cofactor_norms = np.empty(spheres)
-        self._link_dirs = np.empty((model.link_count, 4))
+        self._link_dirs = np.empty((model.link_count, 5))
         self._rest_spans = _neighbor_spans(model, model.point_rest_positions)
         self._rest_dets = np.empty(spheres)
         self._laplacian_rest = np.empty((spheres, 3))
