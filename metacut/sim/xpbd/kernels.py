@@ -39,13 +39,14 @@ def solve_links(
 ):
     """Distance constraints ``C = |x_p - x_q| - l`` on every link (one sweep).
 
-    The correction runs along the link's direction at the start of the substep, ``n0``
-    (computed in the ``first`` sweep of the substep and kept in ``directions`` (L, 5): the start
-    difference ``s``, the inverse XPBD denominator for ``g = s / l``, and ``1 / l``): then ``sum m x_start x dx = 0`` for every correction, so angular
-    momentum is conserved exactly (with the current direction it is kept only to first order in
-    h). Rayleigh damping is folded in (Macklin et al. 2016 eq. 26): ``gamma = beta / h`` for a
-    stiffness-proportional damping time beta, ``dlambda = (-C - alpha~ lambda - gamma n0 .
-    (dx_p - dx_q)) / ((1 + gamma) w_sum + alpha~)``; rigid motion is not damped.
+    The correction runs along the link's difference at the start of the substep, ``s``, as
+    ``g = s / l`` (no square root; |g| ~ 1). ``directions`` (L, 5) keeps ``s``, the inverse XPBD
+    denominator and ``1 / l``, written in the ``first`` sweep of the substep. Every correction
+    then has ``sum m x_start x dx = 0``, so angular momentum is conserved exactly (with the
+    current direction it is kept only to first order in h). Rayleigh damping is folded in
+    (Macklin et al. 2016 eq. 26): ``gamma = beta / h`` for a stiffness-proportional damping
+    time beta, ``dlambda = (-C - alpha~ lambda - gamma g . (dx_p - dx_q)) / ((1 + gamma) w_sum
+    |g|^2 + alpha~)``; rigid motion is not damped.
     """
     for e in range(link_points.shape[0]):
         p = link_points[e, 0]
