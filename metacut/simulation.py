@@ -226,6 +226,8 @@ class Simulation:
         self._rest_centres = np.ascontiguousarray(organ.sphere_centers, dtype=np.float64)
         self._centres = np.empty_like(self._rest_centres)
         self._radius_scale = np.ones(self.model.sphere_count)
+        self._sphere_maps = np.empty((self.model.sphere_count, 3, 4))
+        self._face_normals = np.empty((surface.face_count, 3))
         normals = np.empty_like(self._rest_vertices)
         vertex_normals(
             self._rest_vertices,
@@ -426,6 +428,7 @@ class Simulation:
             state.sphere_rotations,
             self._radius_scale,
             state.surface_vertices,
+            sphere_maps_out=self._sphere_maps,
         )
         vertex_normals(
             state.surface_vertices,
@@ -433,6 +436,7 @@ class Simulation:
             self._vertex_face_offsets,
             self._vertex_face_ids,
             state.surface_normals,
+            face_normals_out=self._face_normals,
         )
 
     def _check(self) -> str | None:

@@ -51,7 +51,7 @@ def eval_skin(
 
     Two passes (``metacut.sim.skinning.kernels``): each sphere's term minus ``v0`` is the affine
     map ``A_j v0 + b_j`` (``A_j = s_j R_j - I``, ``b_j = c_j - c0_j - A_j c0_j``), written to
-    ``sphere_maps_out``; then ``v = v0 + sum_j w_j (A_j v0 + b_j)`` in parallel over vertices.
+    ``sphere_maps_out``; then ``v = v0 + sum_j w_j (A_j v0 + b_j)``, each vertex independent.
 
     Args:
         rest_vertices: (V, 3) float64 rest surface vertices, m.

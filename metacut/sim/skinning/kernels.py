@@ -124,8 +124,8 @@ def gather_vertex_normals(vertex_face_offsets, vertex_face_ids, face_normals_in,
     """Unit vertex normals: the normalised sum of the incident faces' area normals.
 
     Gathering over the vertex -> face CSR (instead of scattering from faces) makes every vertex
-    independent: safe in parallel, and the summation order (ascending face id) does not depend on
-    the thread count. A vertex in no face, or whose sum vanishes, gets the zero vector.
+    independent (the loop may become a ``prange`` without races or thread-dependent results) and
+    fixes the summation order (ascending face id). A vertex in no face, or whose sum vanishes, gets the zero vector.
 
     Args:
         vertex_face_offsets: (V + 1,) int64 CSR offsets into ``vertex_face_ids``.

@@ -35,13 +35,25 @@ def predict(x, v, x_prev, w, gravity, h):
 
 @njit(cache=True)
 def solve_links(
-    x, x_start, w, link_points, rest_lengths, compliances, directions, lam, inv_h2, gamma, first
+    x,
+    x_start,
+    w,
+    link_points,
+    rest_lengths,
+    compliances,
+    directions,
+    lam,
+    inv_h2,
+    gamma,
+    first,
+    keep,
 ):
     """Distance constraints ``C = |x_p - x_q| - l`` on every link (one sweep).
 
     The correction runs along the link's difference at the start of the substep, ``s``, as
     ``g = s / l`` (no square root; |g| ~ 1). ``directions`` (L, 5) keeps ``s``, the inverse XPBD
-    denominator and ``1 / l``, written in the ``first`` sweep of the substep. Every correction
+    denominator and ``1 / l``, written in the ``first`` sweep of the substep when later sweeps
+    will read them (``keep``). Every correction
     then has ``sum m x_start x dx = 0``, so angular momentum is conserved exactly (with the
     current direction it is kept only to first order in h). Rayleigh damping is folded in
     (Macklin et al. 2016 eq. 26): ``gamma = beta / h`` for a stiffness-proportional damping
@@ -56,20 +68,25 @@ def solve_links(
             sx = x_start[p, 0] - x_start[q, 0]
             sy = x_start[p, 1] - x_start[q, 1]
             sz = x_start[p, 2] - x_start[q, 2]
-            directions[e, 0] = sx
-            directions[e, 1] = sy
-            directions[e, 2] = sz
             g2 = (sx * sx + sy * sy + sz * sz) * inv * inv
             denominator = (1.0 + gamma) * (w[p] + w[q]) * g2 + compliances[e] * inv_h2
-            directions[e, 3] = 1.0 / denominator if g2 > 1e-24 and denominator > 0.0 else 0.0
-            directions[e, 4] = inv
-        inverse_denominator = directions[e, 3]
+            inverse_denominator = 0.0
+            if g2 > 1e-24 and denominator > 0.0:
+                inverse_denominator = 1.0 / denominator
+            if keep:
+                directions[e, 0] = sx
+                directions[e, 1] = sy
+                directions[e, 2] = sz
+                directions[e, 3] = inverse_denominator
+                directions[e, 4] = inv
+        else:
+            inverse_denominator = directions[e, 3]
+            inv = directions[e, 4]
+            sx = directions[e, 0]
+            sy = directions[e, 1]
+            sz = directions[e, 2]
         if inverse_denominator == 0.0:
             continue
-        inv = directions[e, 4]
-        sx = directions[e, 0]
-        sy = directions[e, 1]
-        sz = directions[e, 2]
         nx = sx * inv
         ny = sy * inv
         nz = sz * inv
@@ -303,35 +320,47 @@ def solve_laplacian(
         inv_n = 1.0 / n
         gradient_norm = w[pm]
         pinned = w[pm] == 0.0
+        mx = my = mz = 0.0
         for k in range(start, stop):
-            wq = w[centre_points[neighbor_indices[k]]]
+            q = centre_points[neighbor_indices[k]]
+            wq = w[q]
             gradient_norm += wq * inv_n * inv_n
             pinned = pinned or wq == 0.0
+            mx += x[q, 0]
+            my += x[q, 1]
+            mz += x[q, 2]
         alpha_tilde = compliances[m] * inv_h2
-        for a in range(3):
-            mean = 0.0
-            for k in range(start, stop):
-                mean += x[centre_points[neighbor_indices[k]], a]
-            goal = (
-                rotations[m, a, 0] * laplacian_rest[m, 0]
-                + rotations[m, a, 1] * laplacian_rest[m, 1]
-                + rotations[m, a, 2] * laplacian_rest[m, 2]
-            )
-            dl = xpbd_delta_lambda(
-                x[pm, a] - mean * inv_n - goal, lam[m, a], gradient_norm, alpha_tilde
-            )
-            lam[m, a] += dl
-            moves[0, a] = w[pm] * dl
-            for k in range(start, stop):
-                moves[1 + k - start, a] = -w[centre_points[neighbor_indices[k]]] * dl * inv_n
+        lx, ly, lz = laplacian_rest[m, 0], laplacian_rest[m, 1], laplacian_rest[m, 2]
+        r = rotations[m]
+        cx = x[pm, 0] - mx * inv_n - (r[0, 0] * lx + r[0, 1] * ly + r[0, 2] * lz)
+        cy = x[pm, 1] - my * inv_n - (r[1, 0] * lx + r[1, 1] * ly + r[1, 2] * lz)
+        cz = x[pm, 2] - mz * inv_n - (r[2, 0] * lx + r[2, 1] * ly + r[2, 2] * lz)
+        dx = xpbd_delta_lambda(cx, lam[m, 0], gradient_norm, alpha_tilde)
+        dy = xpbd_delta_lambda(cy, lam[m, 1], gradient_norm, alpha_tilde)
+        dz = xpbd_delta_lambda(cz, lam[m, 2], gradient_norm, alpha_tilde)
+        lam[m, 0] += dx
+        lam[m, 1] += dy
+        lam[m, 2] += dz
+        moves[0, 0] = w[pm] * dx
+        moves[0, 1] = w[pm] * dy
+        moves[0, 2] = w[pm] * dz
+        for k in range(start, stop):
+            s = -w[centre_points[neighbor_indices[k]]] * inv_n
+            moves[1 + k - start, 0] = s * dx
+            moves[1 + k - start, 1] = s * dy
+            moves[1 + k - start, 2] = s * dz
         if not pinned:
             _remove_rotation(
                 x_start, masses, centre_points, neighbor_indices, pm, start, stop, moves
             )
-        for a in range(3):
-            x[pm, a] += moves[0, a]
-            for k in range(start, stop):
-                x[centre_points[neighbor_indices[k]], a] += moves[1 + k - start, a]
+        x[pm, 0] += moves[0, 0]
+        x[pm, 1] += moves[0, 1]
+        x[pm, 2] += moves[0, 2]
+        for k in range(start, stop):
+            q = centre_points[neighbor_indices[k]]
+            x[q, 0] += moves[1 + k - start, 0]
+            x[q, 1] += moves[1 + k - start, 1]
+            x[q, 2] += moves[1 + k - start, 2]
 
 
 @njit(cache=True, inline="always")
@@ -777,6 +806,7 @@ def advance_frame(
                 inv_h2,
                 gamma,
                 sweep == 0,
+                iterations > 1,
             )
             solve_cluster_volumes(
                 x,
