@@ -63,7 +63,7 @@ def test_poisson_ratio_comes_from_the_volume_term():
     with_volume = _lateral_contraction(True)
     links_only = _lateral_contraction(False)
     # Links alone give a Cauchy-like network (nu near 1/4 if isotropic and affine; this one
-    # relaxes to 0.14); the volume term raises it (to 0.19; 0.45 asked: a known gap, see
+    # relaxes to 0.14); the volume term raises it (to 0.28; 0.45 asked: a known gap, see
     # docs/deformation.md).
     assert 0.1 < links_only < 0.3
     assert with_volume > links_only + 0.03
