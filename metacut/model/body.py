@@ -25,7 +25,7 @@ from metacut.model.organ import Organ
 
 #: Measured factor between the affine link stiffness and the stiffness that reproduces E
 #: (non-affine relaxation of the network softens it); docs/deformation.md gives the fit.
-LINK_STIFFNESS_CALIBRATION = 3.9
+LINK_STIFFNESS_CALIBRATION = 3.4
 
 #: Material points per sphere: the centre and four extent points.
 POINTS_PER_SPHERE = 5
@@ -234,8 +234,10 @@ def _link_points(sphere_links: np.ndarray, point_offsets: np.ndarray) -> np.ndar
     Within a sphere every pair of its five points is linked (the sphere keeps its shape).
     Between linked spheres i and j: centre to centre, extent point k to extent point k (their
     tetrahedra are translated copies, so these carry bending in every direction), and the
-    centre of i to two extent points of j (diagonals that carry shear; four measured 17 % stiffer
-    on beams at 21 % more links). Colour order lets the
+    centre of i to the four extent points of j (diagonals). The matched links are parallel and
+    resist only axial stretch and bending; the four diagonals take the two transverse shears
+    and the torsion about the link. With two diagonals one of those is free per pair: the
+    network creeps (measured), so all four are kept. Colour order lets the
     Gauss-Seidel sweep run links of one colour without waiting on each other.
     """
     own = np.triu_indices(POINTS_PER_SPHERE, k=1)
@@ -247,7 +249,7 @@ def _link_points(sphere_links: np.ndarray, point_offsets: np.ndarray) -> np.ndar
     between = [
         np.stack([ci[:, 0], cj[:, 0]], axis=1),
         np.stack([ci + extent, cj + extent], axis=2).reshape(-1, 2),
-        np.stack([np.broadcast_to(ci, (len(ci), 2)), cj + extent[:, :2]], axis=2).reshape(-1, 2),
+        np.stack([np.broadcast_to(ci, (len(ci), 4)), cj + extent], axis=2).reshape(-1, 2),
     ]
     links = np.concatenate([intra, *between]).astype(np.int64)
     colours = _edge_colours(links, int(point_offsets[-1]))
