@@ -107,7 +107,7 @@ def test_grasped_points_follow_the_jaws_and_the_organ_returns_to_rest_after_rele
     assert pulls[0] > pulls[1] > pulls[2]
     grasper.open()
     sim.step(240)
-    # Back to rest within 1 % of the 3 cm pull (0.17 mm measured; the last tenth of a
+    # Back to rest within 1 % of the 3 cm pull (0.09 mm measured; the last tenth of a
     # millimetre creeps back over seconds through the network's softest modes).
     assert np.abs(sim.point_positions() - rest).max() < 3e-4
     assert np.abs(grasper.force).max() == 0.0
