@@ -26,9 +26,6 @@ from metacut.sim.xpbd.solver_xpbd import SolverXPBD
 #: A point faster than this (m/s) means the state exploded.
 SPEED_LIMIT = 50.0
 
-#: A link stretched beyond this many rest lengths means the state exploded.
-STRETCH_LIMIT = 10.0
-
 
 def _vector(name: str, value: Sequence[float] | np.ndarray) -> np.ndarray:
     array = np.asarray(value, dtype=np.float64)

@@ -1,11 +1,10 @@
 """The deformable body the solver advances: material points with extent, links, volume clusters.
 
-Each sphere becomes its centre plus pairs of *extent points* at ``±a`` along the directions in
-which its neighbourhood is thin (always the sheet normal of the medial surface; a second or third
-direction where the neighbourhood is a line or a lone sphere). With ``n`` points of mass ``m/n``
-and ``a = r sqrt(n / 10)`` every pair gives the sphere the second moment of a solid ball,
-``m r^2 / 5``, along its direction, so the medial sheet gets the bending stiffness of its real
-thickness (docs/deformation.md).
+Each sphere becomes its centre plus four *extent points* at ``c + a t_k`` (``t_k`` the unit
+vertices of a regular tetrahedron fixed in the world frame, ``a = sqrt(3/4) r``), each of mass
+``m/5``: together they have the second moment of a solid ball, ``(m r^2 / 5) I``, so the medial
+sheet of centres gets the bending stiffness of its real thickness in every direction
+(docs/deformation.md).
 
 Stiffness comes from the material (Cauchy-Born, affine strain over an isotropic link network):
 ``k_e = c 15 mu V_e / l_e^2`` for link e of rest length ``l_e`` carrying volume ``V_e``, which
