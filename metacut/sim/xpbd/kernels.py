@@ -556,7 +556,7 @@ def apply_friction(
 
 
 @njit(cache=True)
-def update_velocities(x, x_prev, v, w, inv_h):
+def update_velocities(x, x_prev, v, inv_h):
     """``v = (x - x_start) / h`` for every point (pinned ones included: moving pins move)."""
     for p in range(x.shape[0]):
         for k in range(3):
@@ -910,7 +910,7 @@ def advance_frame(
         attachment_reaction(
             x, grasp_points, grasp_tools, lam_grasps, inv_h2, tool_tips, force_sum, torque_sum
         )
-        update_velocities(x, x_prev, v, w, inv_h)
+        update_velocities(x, x_prev, v, inv_h)
         if damping_rate > 0.0:
             damp_deformation(x, v, masses, w, point_shells, shell_count, decay, shell_sums)
     sphere_rotations(x, cluster_offsets, cluster_points, cluster_shape, quaternions, rotations, f)
