@@ -22,6 +22,35 @@ def xpbd_delta_lambda(c: float, lam: float, gradient_norm: float, alpha_tilde: f
 
 
 @njit(cache=True, inline="always")
+def determinant9(f00, f01, f02, f10, f11, f12, f20, f21, f22):
+    """det of the 3x3 matrix given row by row."""
+    return (
+        f00 * (f11 * f22 - f12 * f21)
+        - f01 * (f10 * f22 - f12 * f20)
+        + f02 * (f10 * f21 - f11 * f20)
+    )
+
+
+@njit(cache=True, inline="always")
+def solve_symmetric3(i00, i01, i02, i11, i12, i22, bx, by, bz):
+    """``I^-1 b`` for a symmetric 3x3 ``I`` (an inertia tensor); zeros when ``I`` is singular."""
+    c00 = i11 * i22 - i12 * i12
+    c01 = i02 * i12 - i01 * i22
+    c02 = i01 * i12 - i02 * i11
+    c11 = i00 * i22 - i02 * i02
+    c12 = i01 * i02 - i00 * i12
+    c22 = i00 * i11 - i01 * i01
+    det = i00 * c00 + i01 * c01 + i02 * c02
+    if not det > 1e-300:
+        return 0.0, 0.0, 0.0
+    return (
+        (c00 * bx + c01 * by + c02 * bz) / det,
+        (c01 * bx + c11 * by + c12 * bz) / det,
+        (c02 * bx + c12 * by + c22 * bz) / det,
+    )
+
+
+@njit(cache=True, inline="always")
 def quaternion_to_matrix(q: np.ndarray, out: np.ndarray) -> None:
     """Rotation matrix of the unit quaternion (w, x, y, z)."""
     w, x, y, z = q[0], q[1], q[2], q[3]

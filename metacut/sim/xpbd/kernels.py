@@ -12,7 +12,9 @@ from numba import njit
 
 from metacut.sim.xpbd.constraints import (
     closest_on_segment,
+    determinant9,
     extract_rotation,
+    solve_symmetric3,
     xpbd_delta_lambda,
 )
 
@@ -200,11 +202,7 @@ def solve_cluster_volumes(
         f00, f01, f02, f10, f11, f12, f20, f21, f22 = cluster_gradient(
             x, cluster_points, cluster_shape, start, stop
         )
-        det = (
-            f00 * (f11 * f22 - f12 * f21)
-            - f01 * (f10 * f22 - f12 * f20)
-            + f02 * (f10 * f21 - f11 * f20)
-        )
+        det = determinant9(f00, f01, f02, f10, f11, f12, f20, f21, f22)
         alpha_tilde = compliances[i] * inv_h2
         dl = xpbd_delta_lambda(det - rest_dets[i], lam[i], norms[i], alpha_tilde)
         lam[i] += dl
@@ -247,11 +245,7 @@ def solve_global_volume(
         f00, f01, f02, f10, f11, f12, f20, f21, f22 = cluster_gradient(
             x, cluster_points, cluster_shape, start, stop
         )
-        det = (
-            f00 * (f11 * f22 - f12 * f21)
-            - f01 * (f10 * f22 - f12 * f20)
-            + f02 * (f10 * f21 - f11 * f20)
-        )
+        det = determinant9(f00, f01, f02, f10, f11, f12, f20, f21, f22)
         volume = cluster_volumes[i]
         c_value += volume * (det - rest_dets[i])
         c00, c01, c02 = cofactors[i, 0], cofactors[i, 1], cofactors[i, 2]
@@ -398,18 +392,7 @@ def _remove_rotation(x, masses, centre_points, neighbor_indices, pm, start, stop
         i11 += m * (r2 - ry * ry)
         i12 -= m * ry * rz
         i22 += m * (r2 - rz * rz)
-    c00 = i11 * i22 - i12 * i12
-    c01 = i02 * i12 - i01 * i22
-    c02 = i01 * i12 - i02 * i11
-    c11 = i00 * i22 - i02 * i02
-    c12 = i01 * i02 - i00 * i12
-    c22 = i00 * i11 - i01 * i01
-    det = i00 * c00 + i01 * c01 + i02 * c02
-    if not det > 1e-300:
-        return
-    ox = (c00 * tx + c01 * ty + c02 * tz) / det
-    oy = (c01 * tx + c11 * ty + c12 * tz) / det
-    oz = (c02 * tx + c12 * ty + c22 * tz) / det
+    ox, oy, oz = solve_symmetric3(i00, i01, i02, i11, i12, i22, tx, ty, tz)
     for row in range(stop - start + 1):
         q = pm if row == 0 else centre_points[neighbor_indices[start + row - 1]]
         rx, ry, rz = x[q, 0] - cx, x[q, 1] - cy, x[q, 2] - cz
@@ -614,18 +597,11 @@ def damp_deformation(x, v, masses, w, point_shells, shell_count, factor, shell_s
     for s in range(shell_count):
         i00, i01, i02 = shell_sums[s, 10], shell_sums[s, 11], shell_sums[s, 12]
         i11, i12, i22 = shell_sums[s, 13], shell_sums[s, 14], shell_sums[s, 15]
-        c00 = i11 * i22 - i12 * i12
-        c01 = i02 * i12 - i01 * i22
-        c02 = i01 * i12 - i02 * i11
-        c11 = i00 * i22 - i02 * i02
-        c12 = i01 * i02 - i00 * i12
-        c22 = i00 * i11 - i01 * i01
-        det = i00 * c00 + i01 * c01 + i02 * c02
         lx, ly, lz = shell_sums[s, 7], shell_sums[s, 8], shell_sums[s, 9]
-        if det > 1e-300:
-            shell_sums[s, 16] = (c00 * lx + c01 * ly + c02 * lz) / det
-            shell_sums[s, 17] = (c01 * lx + c11 * ly + c12 * lz) / det
-            shell_sums[s, 18] = (c02 * lx + c12 * ly + c22 * lz) / det
+        ox, oy, oz = solve_symmetric3(i00, i01, i02, i11, i12, i22, lx, ly, lz)
+        shell_sums[s, 16] = ox
+        shell_sums[s, 17] = oy
+        shell_sums[s, 18] = oz
     for p in range(x.shape[0]):
         if w[p] == 0.0:
             continue
@@ -957,11 +933,7 @@ def rest_measures(
         f00, f01, f02, f10, f11, f12, f20, f21, f22 = cluster_gradient(
             x, cluster_points, cluster_shape, cluster_offsets[i], cluster_offsets[i + 1]
         )
-        rest_dets[i] = (
-            f00 * (f11 * f22 - f12 * f21)
-            - f01 * (f10 * f22 - f12 * f20)
-            + f02 * (f10 * f21 - f11 * f20)
-        )
+        rest_dets[i] = determinant9(f00, f01, f02, f10, f11, f12, f20, f21, f22)
     for m in range(centre_points.shape[0]):
         start = neighbor_offsets[m]
         stop = neighbor_offsets[m + 1]
