@@ -145,3 +145,18 @@ def test_an_exploding_step_raises_and_keeps_the_last_good_state(small_organ):
         sim.step()
     assert np.array_equal(sim.point_positions(), before)
     assert sim.frame == 0
+
+
+def test_a_soft_pin_carries_the_weight_through_its_compliance(small_organ):
+    sim = mc.Simulation(small_organ, material=SOFT)
+    rest = sim.model.point_rest_positions
+    lower = rest.min(axis=0) - 1.0
+    lower[1] = rest[:, 1].max() - 0.02
+    compliance = 0.05  # m/N per pinned point and axis
+    pin = sim.pin(region=mc.Box(lower, rest.max(axis=0) + 1.0), compliance=compliance)
+    sim.step(300)
+    # At rest the K attachments hold the whole weight: sum_k (y_k - y_k0) / alpha = -M g, so
+    # their mean offset is -M g alpha / K whatever the organ's stiffness (measured to 0.15 %).
+    offset = (sim.point_positions()[pin.points] - rest[pin.points])[:, 1].mean()
+    expected = -sim.model.total_mass * 9.81 * compliance / pin.points.size
+    assert offset == pytest.approx(expected, rel=0.01)
