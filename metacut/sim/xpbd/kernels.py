@@ -823,36 +823,21 @@ def advance_frame(
                 lam_grasps,
                 inv_h2,
             )
-            solve_contacts(
-                x,
-                w,
-                point_radii,
-                table_on,
-                table_height,
-                tool_kinds,
-                tool_tips,
-                tool_axes,
-                tool_radii,
-                tool_lengths,
-                contact_tools,
-                contact_normals,
-                contact_depths,
-            )
-        if use_global:
-            solve_global_volume(
-                x,
-                w,
-                cluster_offsets,
-                cluster_points,
-                cluster_shape,
-                rest_dets,
-                cluster_volumes,
-                cofactors,
-                global_compliance,
-                lam_global,
-                inv_h2,
-                gradient,
-            )
+            if use_global and sweep == iterations - 1:
+                solve_global_volume(
+                    x,
+                    w,
+                    cluster_offsets,
+                    cluster_points,
+                    cluster_shape,
+                    rest_dets,
+                    cluster_volumes,
+                    cofactors,
+                    global_compliance,
+                    lam_global,
+                    inv_h2,
+                    gradient,
+                )
             solve_contacts(
                 x,
                 w,

@@ -19,7 +19,8 @@ class SolverXPBD:
 
     Per substep: predict; then ``iterations`` Gauss-Seidel sweeps over links, cluster volumes,
     rotation-aware Laplacian coordinates (first sweep), pins and grasps, and contacts; the
-    global volume; then friction, velocities and deformation damping.
+    global volume (last sweep, before its contacts); then friction, velocities and deformation
+    damping.
 
     Args:
         model: the body.
