@@ -3,12 +3,15 @@
     python bench/fe_compare.py --json            # SOFA liver, scale 0.03, 500 spheres
     python bench/fe_compare.py --order 1         # P1 instead of P2 (seconds instead of ~35 s)
 
-Both hang the organ from the same clamp: every sphere whose centre lies in the top ``--band``
-fraction of the centres' height is held (all its material points), and the finite-element
-nodes inside those spheres are fixed. Gravity is 1 m/s^2 (small load, linear regime). Reported:
-relative L2 over the surface vertices for the model's exact equilibrium (``oracle``) and for
-the dynamic solver after ``--frames`` frames (``xpbd``), the magnitude ratio model / FE, and
-the shape error after the best scalar rescaling. Uses the test-only references in
+Both hang the organ from the same clamped material: the balls of the spheres whose centres lie
+in the top ``--band`` fraction of the centres' height. The finite-element nodes inside those
+balls are fixed, and so are the sphere model's material points inside them (the held spheres'
+own points and the points of overlapping neighbours that lie in the clamped region; holding only
+the held spheres' points leaves clamped material free and reads 2.7x too soft). Gravity is
+1 m/s^2 (small load, linear regime). Reported: relative L2 over the surface vertices for the
+model's exact equilibrium (``oracle``) and for the dynamic solver after ``--frames`` frames
+(``xpbd``), the magnitude ratio model / FE, and the shape error after the best scalar
+rescaling. Uses the test-only references in
 ``tests/reference`` (TetGen + scikit-fem: ``pip install -e ".[test]"``). Never asserts.
 """
 
@@ -79,12 +82,14 @@ def main(argv: list[str] | None = None) -> int:
 
     sim = mc.Simulation(organ, material=material, gravity=gravity, laplacian_weight=0.0)
     rest = sim.model.point_rest_positions
-    fixed = np.isin(sim.model.point_spheres, held)
+    fixed = np.zeros(len(rest), dtype=bool)
+    for sphere in held:
+        fixed |= np.linalg.norm(rest - centres[sphere], axis=1) <= radii[sphere]
     sim.set_point_positions(rest + static_displacement(sim.model, fixed, gravity=gravity))
     oracle = compare(sim.surface_vertices() - surface.vertices)
 
     sim = mc.Simulation(organ, material=material, gravity=gravity)
-    sim.pin(spheres=held)
+    sim.pin(points=np.flatnonzero(fixed))
     sim.step(args.frames)
     xpbd = compare(sim.surface_vertices() - surface.vertices)
 
@@ -92,6 +97,7 @@ def main(argv: list[str] | None = None) -> int:
         "mesh": Path(args.mesh).name,
         "spheres": organ.sphere_count,
         "held_spheres": int(held.size),
+        "held_points": int(fixed.sum()),
         "fe_nodes": len(points),
         "fe_order": args.order,
         "fe_max_sag_m": float(np.abs(reference).max()),

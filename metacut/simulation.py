@@ -247,20 +247,32 @@ class Simulation:
         *,
         region: Box | None = None,
         spheres: Sequence[int] | np.ndarray | None = None,
+        points: Sequence[int] | np.ndarray | None = None,
         compliance: float = 0.0,
     ) -> Pin:
-        """Hold material points: those whose rest position lies in ``region``, or all the points
-        of the given ``spheres`` (indices into the organ's spheres). Exactly one of the two.
+        """Hold material points: those whose rest position lies in ``region``, all the points
+        of the given ``spheres`` (indices into the organ's spheres), or the given material
+        ``points`` (indices into ``point_positions()``). Exactly one of the three.
 
         Args:
             region: axis-aligned box, m.
             spheres: sphere indices.
+            points: material point indices.
             compliance: 0 for a hard pin, else m/N of a soft attachment (1 / stiffness).
         """
-        if (region is None) == (spheres is None):
-            raise SimulationError("pin needs exactly one of region=Box(...) or spheres=[...]")
+        if sum(choice is not None for choice in (region, spheres, points)) != 1:
+            raise SimulationError(
+                "pin needs exactly one of region=Box(...), spheres=[...] or points=[...]"
+            )
         compliance = _positive("pin compliance", compliance, "m/N", allow_zero=True)
-        if spheres is not None:
+        if points is not None:
+            points = np.unique(np.asarray(points, dtype=np.int64).ravel())
+            if points.size == 0 or points[0] < 0 or points[-1] >= self.model.point_count:
+                raise SimulationError(
+                    f"pin points must be material point indices in [0, {self.model.point_count}),"
+                    f" got {points.size} indices"
+                )
+        elif spheres is not None:
             chosen = np.asarray(spheres, dtype=np.int64).ravel()
             if chosen.size == 0 or chosen.min() < 0 or chosen.max() >= self.model.sphere_count:
                 raise SimulationError(

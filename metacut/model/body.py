@@ -29,6 +29,11 @@ LINK_STIFFNESS_CALIBRATION = 3.4
 #: Material points per sphere: the centre and four extent points.
 POINTS_PER_SPHERE = 5
 
+#: Parts the solver sweeps side by side (one per thread). The body is split in two halves
+#: along its principal axis; each half's internal constraints touch only its own points, the
+#: few that cross are swept after them. A fixed count keeps results the same on any machine.
+SOLVER_PARTS = 2
+
 #: Unit vertices of a regular tetrahedron (fixed in the world frame: all spheres' extent points
 #: are translated copies, so links between neighbours can match them one to one).
 TETRAHEDRON = np.array([[1.0, 1.0, 1.0], [1.0, -1.0, -1.0], [-1.0, 1.0, -1.0], [-1.0, -1.0, 1.0]])
@@ -51,15 +56,21 @@ class BodyModel:
         point_spheres: (P,) int64 sphere of each point.
         point_shells: (P,) int64 surface shell (connected body) of each point.
         shell_count: number of shells.
-        sphere_point_offsets: (S + 1,) int64; sphere i owns points offsets[i]:offsets[i+1], the
-            first of them its centre.
+        sphere_points: (S, 5) int64 the points of each sphere, its centre first. Points are
+            stored part by part (``sphere_parts``), so the two solver threads write apart.
+        sphere_parts: (S,) int64 solver part of each sphere (0 or 1).
         sphere_rest_radii: (S,) float64, m.
-        link_points: (L, 2) int64 point pairs.
+        link_points: (L, 2) int64 point pairs: the links inside part 0, those inside part 1,
+            then those between the parts (``link_part_offsets``), each group in colour order.
+        link_part_offsets: (SOLVER_PARTS + 2,) int64 bounds of those groups.
         link_rest_lengths: (L,) float64, m.
         link_compliances: (L,) float64, m/N (1 / stiffness).
         cluster_offsets: (S + 1,) int64 CSR over cluster_points: sphere i's cluster is its own
             five points and its neighbours' centres.
         cluster_points: (C,) int64.
+        cluster_order: (S,) int64 the clusters inside part 0, inside part 1, then those whose
+            points (or Laplacian group) span both parts (``cluster_part_offsets``).
+        cluster_part_offsets: (SOLVER_PARTS + 2,) int64 bounds of those groups.
         cluster_shape: (C, 3) float64, 1/m: ``D_p = m_p A^-1 (X_p - X_bar)``, so that the
             cluster's deformation gradient is ``F = sum_p x_p D_p^T``.
         cluster_rest_offsets: (C, 3) float64, m: ``X_p - X_bar`` (mass-weighted centroid).
@@ -77,13 +88,17 @@ class BodyModel:
     point_spheres: np.ndarray
     point_shells: np.ndarray
     shell_count: int
-    sphere_point_offsets: np.ndarray
+    sphere_points: np.ndarray
+    sphere_parts: np.ndarray
     sphere_rest_radii: np.ndarray
     link_points: np.ndarray
     link_rest_lengths: np.ndarray
     link_compliances: np.ndarray
+    link_part_offsets: np.ndarray
     cluster_offsets: np.ndarray
     cluster_points: np.ndarray
+    cluster_order: np.ndarray
+    cluster_part_offsets: np.ndarray
     cluster_shape: np.ndarray
     cluster_rest_offsets: np.ndarray
     cluster_volumes: np.ndarray
@@ -108,7 +123,7 @@ class BodyModel:
     @property
     def sphere_centre_points(self) -> np.ndarray:
         """(S,) int64 index of each sphere's centre point."""
-        return self.sphere_point_offsets[:-1]
+        return self.sphere_points[:, 0]
 
     @property
     def total_mass(self) -> float:
@@ -143,13 +158,15 @@ def build_body(
     offsets = organ.sphere_neighbor_offsets
     neighbors = organ.sphere_neighbor_indices
 
-    counts = np.full(len(radii), POINTS_PER_SPHERE, dtype=np.int64)
-    point_offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-    positions, masses, contact = _extent_points(centers, radii, sphere_masses)
+    sphere_parts = _bisect(centers)
+    sphere_points = _sphere_points(sphere_parts)
+    positions, masses, contact = _extent_points(centers, radii, sphere_masses, sphere_points)
     shells = np.unique(np.asarray(organ.sphere_shells, dtype=np.int64), return_inverse=True)[1]
-    point_spheres = np.repeat(np.arange(len(radii), dtype=np.int64), counts)
+    point_spheres = np.empty(len(masses), dtype=np.int64)
+    point_spheres[sphere_points] = np.arange(len(radii))[:, None]
+    point_parts = sphere_parts[point_spheres]
 
-    link_points = _link_points(organ.link_pairs, point_offsets)
+    link_points, link_part_offsets = _link_points(organ.link_pairs, sphere_points, point_parts)
     span = positions[link_points[:, 0]] - positions[link_points[:, 1]]
     # The kernel's own arithmetic (left to right), so the rest state is an exact equilibrium.
     rest_lengths = np.sqrt(
@@ -162,7 +179,10 @@ def build_body(
     link_volumes = share[link_points[:, 0]] + share[link_points[:, 1]]
     link_stiffness = LINK_STIFFNESS_CALIBRATION * 15.0 * mu * link_volumes / rest_lengths**2
 
-    cluster_offsets, cluster_points = _clusters(point_offsets, offsets, neighbors)
+    cluster_offsets, cluster_points = _clusters(sphere_points, offsets, neighbors)
+    cluster_order, cluster_part_offsets = _cluster_order(
+        cluster_offsets, cluster_points, point_parts
+    )
     shape, rest_offsets = _cluster_shape(positions, masses, cluster_offsets, cluster_points)
     cluster_volumes = sphere_masses / density
     bulk = material.lame_lambda - mu
@@ -186,13 +206,17 @@ def build_body(
         point_spheres=point_spheres,
         point_shells=shells[point_spheres],
         shell_count=int(shells.max()) + 1,
-        sphere_point_offsets=point_offsets,
+        sphere_points=sphere_points,
+        sphere_parts=sphere_parts,
         sphere_rest_radii=radii,
         link_points=link_points,
         link_rest_lengths=rest_lengths,
         link_compliances=1.0 / link_stiffness,
+        link_part_offsets=link_part_offsets,
         cluster_offsets=cluster_offsets,
         cluster_points=cluster_points,
+        cluster_order=cluster_order,
+        cluster_part_offsets=cluster_part_offsets,
         cluster_shape=shape,
         cluster_rest_offsets=rest_offsets,
         cluster_volumes=cluster_volumes,
@@ -204,31 +228,56 @@ def build_body(
     )
 
 
+def _bisect(centers: np.ndarray) -> np.ndarray:
+    """(S,) int64 part of each sphere: 0 or 1 on either side of the median along the centres'
+    principal axis (equal sphere counts, a short cut across the body)."""
+    count = len(centers)
+    parts = np.zeros(count, dtype=np.int64)
+    if count < 2:
+        return parts
+    spread = centers - centers.mean(axis=0)
+    axis = np.linalg.svd(spread, full_matrices=False)[2][0]
+    parts[np.argsort(spread @ axis, kind="stable")[count // 2 :]] = 1
+    return parts
+
+
+def _sphere_points(sphere_parts: np.ndarray) -> np.ndarray:
+    """(S, 5) int64 point indices of each sphere: part 0's spheres first, in sphere order."""
+    order = np.argsort(sphere_parts, kind="stable")
+    slots = np.empty(len(sphere_parts), dtype=np.int64)
+    slots[order] = np.arange(len(sphere_parts))
+    return slots[:, None] * POINTS_PER_SPHERE + np.arange(POINTS_PER_SPHERE)[None, :]
+
+
 def _extent_points(
-    centers: np.ndarray, radii: np.ndarray, masses: np.ndarray
+    centers: np.ndarray, radii: np.ndarray, masses: np.ndarray, sphere_points: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Positions (5S, 3), masses (5S,) and contact radii (5S,) of centre and extent points.
 
-    Sphere i owns points 5i (centre) and 5i+1..5i+4 at ``c + a t_k`` with ``t_k`` the unit
-    vertices of a regular tetrahedron and ``a = sqrt(3/4) r``; each point has mass ``m/5``, so
-    the points' second moment is ``(m r^2 / 5) I``, that of a solid ball, in every direction.
+    Sphere i owns points ``sphere_points[i]``: its centre and four extent points at
+    ``c + a t_k`` with ``t_k`` the unit vertices of a regular tetrahedron and
+    ``a = sqrt(3/4) r``; each point has mass ``m/5``, so the points' second moment is
+    ``(m r^2 / 5) I``, that of a solid ball, in every direction.
     """
-    count = len(radii)
+    count = len(radii) * POINTS_PER_SPHERE
     offsets = TETRAHEDRON[None, :, :] * (EXTENT_DISTANCE * radii)[:, None, None]
-    positions = np.concatenate([centers[:, None, :], centers[:, None, :] + offsets], axis=1)
-    contact = np.concatenate(
+    positions = np.empty((count, 3))
+    positions[sphere_points] = np.concatenate(
+        [centers[:, None, :], centers[:, None, :] + offsets], axis=1
+    )
+    contact = np.empty(count)
+    contact[sphere_points] = np.concatenate(
         [radii[:, None], np.repeat(((1.0 - EXTENT_DISTANCE) * radii)[:, None], 4, axis=1)], axis=1
     )
-    point_masses = np.repeat(masses / POINTS_PER_SPHERE, POINTS_PER_SPHERE)
-    return (
-        np.ascontiguousarray(positions.reshape(count * POINTS_PER_SPHERE, 3)),
-        point_masses,
-        contact.reshape(-1),
-    )
+    point_masses = np.empty(count)
+    point_masses[sphere_points] = (masses / POINTS_PER_SPHERE)[:, None]
+    return positions, point_masses, contact
 
 
-def _link_points(sphere_links: np.ndarray, point_offsets: np.ndarray) -> np.ndarray:
-    """(L, 2) point pairs, ordered by colour (no two links of a colour share a point).
+def _link_points(
+    sphere_links: np.ndarray, sphere_points: np.ndarray, point_parts: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(L, 2) point pairs grouped by solver part, and the (SOLVER_PARTS + 2,) group bounds.
 
     Within a sphere every pair of its five points is linked (the sphere keeps its shape).
     Between linked spheres i and j: centre to centre, extent point k to extent point k (their
@@ -236,23 +285,31 @@ def _link_points(sphere_links: np.ndarray, point_offsets: np.ndarray) -> np.ndar
     centre of i to the four extent points of j (diagonals). The matched links are parallel and
     resist only axial stretch and bending; the four diagonals take the two transverse shears
     and the torsion about the link. With two diagonals one of those is free per pair: the
-    network creeps (measured), so all four are kept. Colour order lets the
-    Gauss-Seidel sweep run links of one colour without waiting on each other.
+    network creeps (measured), so all four are kept. Links inside part 0, inside part 1 and
+    between them come in that order, each group in colour order, so that a Gauss-Seidel sweep
+    runs links of one colour without waiting on each other.
     """
     own = np.triu_indices(POINTS_PER_SPHERE, k=1)
-    starts = point_offsets[:-1]
-    intra = np.stack([starts[:, None] + own[0], starts[:, None] + own[1]], axis=2).reshape(-1, 2)
-    ci = point_offsets[sphere_links[:, 0]][:, None]
-    cj = point_offsets[sphere_links[:, 1]][:, None]
-    extent = np.arange(1, POINTS_PER_SPHERE)[None, :]
+    intra = np.stack([sphere_points[:, own[0]], sphere_points[:, own[1]]], axis=2).reshape(-1, 2)
+    ci = sphere_points[sphere_links[:, 0], :1]
+    cj = sphere_points[sphere_links[:, 1], :1]
+    ei = sphere_points[sphere_links[:, 0], 1:]
+    ej = sphere_points[sphere_links[:, 1], 1:]
     between = [
-        np.stack([ci[:, 0], cj[:, 0]], axis=1),
-        np.stack([ci + extent, cj + extent], axis=2).reshape(-1, 2),
-        np.stack([np.broadcast_to(ci, (len(ci), 4)), cj + extent], axis=2).reshape(-1, 2),
+        np.concatenate([ci, cj], axis=1),
+        np.stack([ei, ej], axis=2).reshape(-1, 2),
+        np.stack([np.broadcast_to(ci, ej.shape), ej], axis=2).reshape(-1, 2),
     ]
     links = np.concatenate([intra, *between]).astype(np.int64)
-    colours = _edge_colours(links, int(point_offsets[-1]))
-    return np.ascontiguousarray(links[np.argsort(colours, kind="stable")])
+    part_p, part_q = point_parts[links[:, 0]], point_parts[links[:, 1]]
+    group = np.where(part_p == part_q, part_p, SOLVER_PARTS)
+    ordered = []
+    for g in range(SOLVER_PARTS + 1):
+        members = links[group == g]
+        colours = _edge_colours(members, len(point_parts))
+        ordered.append(members[np.argsort(colours, kind="stable")])
+    bounds = np.concatenate([[0], np.cumsum([len(m) for m in ordered])]).astype(np.int64)
+    return np.ascontiguousarray(np.concatenate(ordered)), bounds
 
 
 def _edge_colours(links: np.ndarray, point_count: int) -> np.ndarray:
@@ -271,15 +328,35 @@ def _edge_colours(links: np.ndarray, point_count: int) -> np.ndarray:
 
 
 def _clusters(
-    point_offsets: np.ndarray, offsets: np.ndarray, neighbors: np.ndarray
+    sphere_points: np.ndarray, offsets: np.ndarray, neighbors: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """CSR of each sphere's cluster: its own five points, then its neighbours' centres."""
-    members = []
-    for i in range(len(point_offsets) - 1):
-        own = np.arange(point_offsets[i], point_offsets[i + 1])
-        members.append(np.concatenate([own, point_offsets[neighbors[offsets[i] : offsets[i + 1]]]]))
+    members = [
+        np.concatenate([sphere_points[i], sphere_points[neighbors[offsets[i] : offsets[i + 1]], 0]])
+        for i in range(len(sphere_points))
+    ]
     cluster_offsets = np.concatenate([[0], np.cumsum([len(m) for m in members])]).astype(np.int64)
     return cluster_offsets, np.concatenate(members).astype(np.int64)
+
+
+def _cluster_order(
+    cluster_offsets: np.ndarray, cluster_points: np.ndarray, point_parts: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(S,) clusters grouped as inside part 0, inside part 1, spanning both; and the bounds.
+
+    A cluster holds every point its volume and Laplacian constraints move, so a cluster inside
+    one part can be swept alongside the other part's.
+    """
+    owner = np.repeat(np.arange(len(cluster_offsets) - 1), np.diff(cluster_offsets))
+    parts = point_parts[cluster_points]
+    low = np.full(len(cluster_offsets) - 1, SOLVER_PARTS)
+    high = np.full(len(cluster_offsets) - 1, -1)
+    np.minimum.at(low, owner, parts)
+    np.maximum.at(high, owner, parts)
+    group = np.where(low == high, low, SOLVER_PARTS)
+    order = np.argsort(group, kind="stable").astype(np.int64)
+    counts = np.bincount(group, minlength=SOLVER_PARTS + 1)
+    return order, np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
 
 
 def _cluster_shape(

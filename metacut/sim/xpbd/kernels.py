@@ -1,15 +1,22 @@
 """Numba kernels of the XPBD sphere solver: one pass over the model each, no allocation.
 
 Argument groups follow the house grammar: model arrays first (no suffix), then control, then the
-state and work arrays the kernel updates in place. Passes are Gauss-Seidel (serial) sweeps; the
+state and work arrays the kernel updates in place. Passes are Gauss-Seidel sweeps; the
 orchestration is :func:`advance_frame`, called once per frame by ``SolverXPBD``.
+
+The body is split into ``SOLVER_PARTS`` parts (``metacut.model.body``): the links and clusters
+inside each part touch only that part's points, so :func:`sweep` runs the parts side by side
+(one thread each, ``prange``) and then the few constraints between the parts. The arithmetic
+order depends only on the model, never on the thread count or timing, so results are
+reproducible bit for bit (and the same with ``NUMBA_DISABLE_JIT=1``).
 """
 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
+from metacut.model.body import SOLVER_PARTS
 from metacut.sim.xpbd.constraints import (
     closest_on_segment,
     determinant9,
@@ -49,8 +56,10 @@ def solve_links(
     gamma,
     first,
     keep,
+    start,
+    stop,
 ):
-    """Distance constraints ``C = |x_p - x_q| - l`` on every link (one sweep).
+    """Distance constraints ``C = |x_p - x_q| - l`` on links ``start:stop`` (one sweep).
 
     The correction runs along the link's difference at the start of the substep, ``s``, as
     ``g = s / l`` (no square root; |g| ~ 1). ``directions`` (L, 5) keeps ``s``, the inverse XPBD
@@ -62,7 +71,7 @@ def solve_links(
     time beta, ``dlambda = (-C - alpha~ lambda - gamma g . (dx_p - dx_q)) / ((1 + gamma) w_sum
     |g|^2 + alpha~)``; rigid motion is not damped.
     """
-    for e in range(link_points.shape[0]):
+    for e in range(start, stop):
         p = link_points[e, 0]
         q = link_points[e, 1]
         if first:
@@ -146,14 +155,34 @@ def volume_terms(f00, f01, f02, f10, f11, f12, f20, f21, f22):
     return det, c00, c01, c02, c10, c11, c12, c20, c21, c22
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def cluster_cofactors(x_start, w, cluster_offsets, cluster_points, cluster_shape, cofactors, norms):
     """Per cluster, at the start of the substep: ``cof(F)`` (S, 9) and ``sum_p w_p |cof D_p|^2``.
 
     The volume constraints use these gradients through the substep (like the links' start
-    directions), which keeps angular momentum exactly and saves a pass per sweep.
+    directions), which keeps angular momentum exactly and saves a pass per sweep. Clusters are
+    independent here: halves of them run side by side.
     """
-    for i in range(cluster_offsets.shape[0] - 1):
+    count = cluster_offsets.shape[0] - 1
+    for part in prange(SOLVER_PARTS):
+        _cluster_cofactors(
+            x_start,
+            w,
+            cluster_offsets,
+            cluster_points,
+            cluster_shape,
+            cofactors,
+            norms,
+            part * count // SOLVER_PARTS,
+            (part + 1) * count // SOLVER_PARTS,
+        )
+
+
+@njit(cache=True)
+def _cluster_cofactors(
+    x_start, w, cluster_offsets, cluster_points, cluster_shape, cofactors, norms, first, last
+):
+    for i in range(first, last):
         start = cluster_offsets[i]
         stop = cluster_offsets[i + 1]
         f00, f01, f02, f10, f11, f12, f20, f21, f22 = cluster_gradient(
@@ -189,12 +218,16 @@ def solve_cluster_volumes(
     norms,
     lam,
     inv_h2,
+    order,
+    first,
+    last,
 ):
-    """Volume constraints ``C_i = det F_i - 1`` per sphere cluster (one sweep).
+    """Volume constraints ``C_i = det F_i - 1`` on clusters ``order[first:last]`` (one sweep).
 
     ``grad_p C = cof(F) D_p`` with ``cof`` from :func:`cluster_cofactors`.
     """
-    for i in range(cluster_offsets.shape[0] - 1):
+    for k in range(first, last):
+        i = order[k]
         if not np.isfinite(compliances[i]):
             continue
         start = cluster_offsets[i]
@@ -267,10 +300,32 @@ def solve_global_volume(
             x[p, a] += w[p] * gradient[p, a] * dl
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def sphere_rotations(x, cluster_offsets, cluster_points, cluster_shape, quaternions, rotations, f):
-    """Rotation of each sphere's cluster: polar part of its deformation gradient (warm start)."""
-    for i in range(cluster_offsets.shape[0] - 1):
+    """Rotation of each sphere's cluster: polar part of its deformation gradient (warm start).
+
+    Halves of the clusters run side by side; ``f`` is a (SOLVER_PARTS, 3, 3) work array.
+    """
+    count = cluster_offsets.shape[0] - 1
+    for part in prange(SOLVER_PARTS):
+        _sphere_rotations(
+            x,
+            cluster_offsets,
+            cluster_points,
+            cluster_shape,
+            quaternions,
+            rotations,
+            f[part],
+            part * count // SOLVER_PARTS,
+            (part + 1) * count // SOLVER_PARTS,
+        )
+
+
+@njit(cache=True)
+def _sphere_rotations(
+    x, cluster_offsets, cluster_points, cluster_shape, quaternions, rotations, f, first, last
+):
+    for i in range(first, last):
         f00, f01, f02, f10, f11, f12, f20, f21, f22 = cluster_gradient(
             x, cluster_points, cluster_shape, cluster_offsets[i], cluster_offsets[i + 1]
         )
@@ -295,8 +350,12 @@ def solve_laplacian(
     lam,
     inv_h2,
     moves,
+    order,
+    first,
+    last,
 ):
-    """Rotation-aware Laplacian constraints on sphere centres (Pan eq. 9-11).
+    """Rotation-aware Laplacian constraints on the centres of spheres ``order[first:last]``
+    (Pan eq. 9-11).
 
     ``C_m = c_m - mean_j c_j - R_m L_m`` with gradient I on sphere m and -I/n on each neighbour.
     The goal ``R_m L_m`` turns with the neighbourhood, whose rotation depends on the positions;
@@ -304,7 +363,8 @@ def solve_laplacian(
     is what that dependence contributes to first order, so the constraint exerts no net torque
     and angular momentum is kept. ``moves`` is a (max group size, 3) work array.
     """
-    for m in range(centre_points.shape[0]):
+    for index in range(first, last):
+        m = order[index]
         start = neighbor_offsets[m]
         stop = neighbor_offsets[m + 1]
         n = stop - start
@@ -399,6 +459,213 @@ def _remove_rotation(x, masses, centre_points, neighbor_indices, pm, start, stop
         moves[row, 0] -= oy * rz - oz * ry
         moves[row, 1] -= oz * rx - ox * rz
         moves[row, 2] -= ox * ry - oy * rx
+
+
+@njit(cache=True, parallel=True)
+def sweep(
+    x,
+    x_start,
+    w,
+    masses,
+    link_points,
+    rest_lengths,
+    link_compliances,
+    link_part_offsets,
+    cluster_offsets,
+    cluster_points,
+    cluster_shape,
+    rest_dets,
+    volume_compliances,
+    cluster_order,
+    cluster_part_offsets,
+    centre_points,
+    neighbor_offsets,
+    neighbor_indices,
+    laplacian_rest,
+    laplacian_compliances,
+    rotations,
+    cofactors,
+    cofactor_norms,
+    inv_h2,
+    gamma,
+    first,
+    keep,
+    laplacian,
+    link_dirs,
+    lam_links,
+    lam_volumes,
+    lam_laplacian,
+    laplacian_moves,
+):
+    """One Gauss-Seidel sweep of links, cluster volumes and (when ``laplacian``) Laplacian
+    coordinates: the parts side by side, then the constraints between them.
+
+    ``laplacian_moves`` is a (SOLVER_PARTS + 1, max group size, 3) work array, a slice per group.
+    """
+    for group in prange(SOLVER_PARTS):
+        _sweep_group(
+            x,
+            x_start,
+            w,
+            masses,
+            link_points,
+            rest_lengths,
+            link_compliances,
+            link_part_offsets,
+            cluster_offsets,
+            cluster_points,
+            cluster_shape,
+            rest_dets,
+            volume_compliances,
+            cluster_order,
+            cluster_part_offsets,
+            centre_points,
+            neighbor_offsets,
+            neighbor_indices,
+            laplacian_rest,
+            laplacian_compliances,
+            rotations,
+            cofactors,
+            cofactor_norms,
+            inv_h2,
+            gamma,
+            first,
+            keep,
+            laplacian,
+            link_dirs,
+            lam_links,
+            lam_volumes,
+            lam_laplacian,
+            laplacian_moves[group],
+            group,
+        )
+    _sweep_group(
+        x,
+        x_start,
+        w,
+        masses,
+        link_points,
+        rest_lengths,
+        link_compliances,
+        link_part_offsets,
+        cluster_offsets,
+        cluster_points,
+        cluster_shape,
+        rest_dets,
+        volume_compliances,
+        cluster_order,
+        cluster_part_offsets,
+        centre_points,
+        neighbor_offsets,
+        neighbor_indices,
+        laplacian_rest,
+        laplacian_compliances,
+        rotations,
+        cofactors,
+        cofactor_norms,
+        inv_h2,
+        gamma,
+        first,
+        keep,
+        laplacian,
+        link_dirs,
+        lam_links,
+        lam_volumes,
+        lam_laplacian,
+        laplacian_moves[SOLVER_PARTS],
+        SOLVER_PARTS,
+    )
+
+
+@njit(cache=True)
+def _sweep_group(
+    x,
+    x_start,
+    w,
+    masses,
+    link_points,
+    rest_lengths,
+    link_compliances,
+    link_part_offsets,
+    cluster_offsets,
+    cluster_points,
+    cluster_shape,
+    rest_dets,
+    volume_compliances,
+    cluster_order,
+    cluster_part_offsets,
+    centre_points,
+    neighbor_offsets,
+    neighbor_indices,
+    laplacian_rest,
+    laplacian_compliances,
+    rotations,
+    cofactors,
+    cofactor_norms,
+    inv_h2,
+    gamma,
+    first,
+    keep,
+    laplacian,
+    link_dirs,
+    lam_links,
+    lam_volumes,
+    lam_laplacian,
+    moves,
+    group,
+):
+    """Links, volumes and Laplacian coordinates of one group (a part, or the cross links)."""
+    solve_links(
+        x,
+        x_start,
+        w,
+        link_points,
+        rest_lengths,
+        link_compliances,
+        link_dirs,
+        lam_links,
+        inv_h2,
+        gamma,
+        first,
+        keep,
+        link_part_offsets[group],
+        link_part_offsets[group + 1],
+    )
+    solve_cluster_volumes(
+        x,
+        w,
+        cluster_offsets,
+        cluster_points,
+        cluster_shape,
+        rest_dets,
+        volume_compliances,
+        cofactors,
+        cofactor_norms,
+        lam_volumes,
+        inv_h2,
+        cluster_order,
+        cluster_part_offsets[group],
+        cluster_part_offsets[group + 1],
+    )
+    if laplacian:
+        solve_laplacian(
+            x,
+            x_start,
+            w,
+            masses,
+            centre_points,
+            neighbor_offsets,
+            neighbor_indices,
+            laplacian_rest,
+            laplacian_compliances,
+            rotations,
+            lam_laplacian,
+            inv_h2,
+            moves,
+            cluster_order,
+            cluster_part_offsets[group],
+            cluster_part_offsets[group + 1],
+        )
 
 
 @njit(cache=True)
@@ -646,9 +913,12 @@ def advance_frame(
     link_points,
     rest_lengths,
     link_compliances,
+    link_part_offsets,
     cluster_offsets,
     cluster_points,
     cluster_shape,
+    cluster_order,
+    cluster_part_offsets,
     cluster_volumes,
     rest_dets,
     volume_compliances,
@@ -769,50 +1039,42 @@ def advance_frame(
         cluster_cofactors(
             x_prev, w, cluster_offsets, cluster_points, cluster_shape, cofactors, cofactor_norms
         )
-        for sweep in range(iterations):
-            solve_links(
+        for iteration in range(iterations):
+            sweep(
                 x,
                 x_prev,
                 w,
+                masses,
                 link_points,
                 rest_lengths,
                 link_compliances,
-                link_dirs,
-                lam_links,
-                inv_h2,
-                gamma,
-                sweep == 0,
-                iterations > 1,
-            )
-            solve_cluster_volumes(
-                x,
-                w,
+                link_part_offsets,
                 cluster_offsets,
                 cluster_points,
                 cluster_shape,
                 rest_dets,
                 volume_compliances,
+                cluster_order,
+                cluster_part_offsets,
+                centre_points,
+                neighbor_offsets,
+                neighbor_indices,
+                laplacian_rest,
+                laplacian_compliances,
+                rotations,
                 cofactors,
                 cofactor_norms,
-                lam_volumes,
                 inv_h2,
+                gamma,
+                iteration == 0,
+                iterations > 1,
+                iteration == 0,
+                link_dirs,
+                lam_links,
+                lam_volumes,
+                lam_laplacian,
+                laplacian_moves,
             )
-            if sweep == 0:
-                solve_laplacian(
-                    x,
-                    x_prev,
-                    w,
-                    masses,
-                    centre_points,
-                    neighbor_offsets,
-                    neighbor_indices,
-                    laplacian_rest,
-                    laplacian_compliances,
-                    rotations,
-                    lam_laplacian,
-                    inv_h2,
-                    laplacian_moves,
-                )
             solve_attachments(x, w, pin_points, pin_targets, pin_compliances, lam_pins, inv_h2)
             solve_attachments(
                 x,
@@ -823,7 +1085,7 @@ def advance_frame(
                 lam_grasps,
                 inv_h2,
             )
-            if use_global and sweep == iterations - 1:
+            if use_global and iteration == iterations - 1:
                 solve_global_volume(
                     x,
                     w,

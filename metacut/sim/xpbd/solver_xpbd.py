@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from metacut.errors import SimulationError
-from metacut.model.body import BodyModel
+from metacut.model.body import SOLVER_PARTS, BodyModel
 from metacut.model.control import Control
 from metacut.model.state import BodyState
 from metacut.sim.xpbd import kernels
@@ -65,10 +65,10 @@ class SolverXPBD:
         self._contact_tools = np.empty(points, dtype=np.int64)
         self._contact_normals = np.zeros((points, 3))
         self._contact_depths = np.empty(points)
-        self._f = np.empty((3, 3))
+        self._f = np.empty((SOLVER_PARTS, 3, 3))
         self._shell_sums = np.empty((model.shell_count, 22))
         group = int(np.diff(model.sphere_neighbor_offsets).max(initial=0)) + 1
-        self._laplacian_moves = np.empty((group, 3))
+        self._laplacian_moves = np.empty((SOLVER_PARTS + 1, group, 3))
         self._cofactors = np.empty((spheres, 9))
         self._cofactor_norms = np.empty(spheres)
         self._link_dirs = np.empty((model.link_count, 5))
@@ -135,9 +135,12 @@ class SolverXPBD:
             model.link_points,
             model.link_rest_lengths,
             model.link_compliances,
+            model.link_part_offsets,
             model.cluster_offsets,
             model.cluster_points,
             model.cluster_shape,
+            model.cluster_order,
+            model.cluster_part_offsets,
             model.cluster_volumes,
             self._rest_dets,
             model.volume_compliances,
