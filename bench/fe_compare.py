@@ -42,6 +42,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--band", type=float, default=0.3)
     parser.add_argument("--order", type=int, default=2, choices=(1, 2))
     parser.add_argument("--frames", type=int, default=180)
+    parser.add_argument("--substeps", type=int, default=4)
+    parser.add_argument("--iterations", type=int, default=2)
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
 
@@ -88,7 +90,13 @@ def main(argv: list[str] | None = None) -> int:
     sim.set_point_positions(rest + static_displacement(sim.model, fixed, gravity=gravity))
     oracle = compare(sim.surface_vertices() - surface.vertices)
 
-    sim = mc.Simulation(organ, material=material, gravity=gravity)
+    sim = mc.Simulation(
+        organ,
+        material=material,
+        gravity=gravity,
+        substeps=args.substeps,
+        iterations=args.iterations,
+    )
     sim.pin(points=np.flatnonzero(fixed))
     sim.step(args.frames)
     xpbd = compare(sim.surface_vertices() - surface.vertices)

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
+from numba import njit, prange
 
 
 @njit(cache=True)
@@ -47,7 +47,7 @@ def sphere_displacement_maps(rest_centers, centers_in, rotations_in, radius_scal
             maps_out[j, a, 3] = (centers_in[j, a] - rest_centers[j, a]) - moved
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def skin_vertices(rest_vertices, skin_indices, skin_weights, maps_in, vertices_out):
     """``v = v0 + sum_k w_k (A_j v0 + b_j)``, ``j = skin_indices[v, k]``.
 
@@ -59,7 +59,7 @@ def skin_vertices(rest_vertices, skin_indices, skin_weights, maps_in, vertices_o
         vertices_out: (V, 3) float64 skinned vertices, m (written).
     """
     vertex_count, slot_count = skin_indices.shape
-    for v in range(vertex_count):
+    for v in prange(vertex_count):
         x = rest_vertices[v, 0]
         y = rest_vertices[v, 1]
         z = rest_vertices[v, 2]
@@ -92,7 +92,7 @@ def skin_vertices(rest_vertices, skin_indices, skin_weights, maps_in, vertices_o
         vertices_out[v, 2] = z + dz
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def face_area_normals(faces, vertices_in, face_normals_out):
     """``(b - a) x (c - a)`` per face ``(a, b, c)``: twice the area times the unit normal.
 
@@ -101,7 +101,7 @@ def face_area_normals(faces, vertices_in, face_normals_out):
         vertices_in: (V, 3) float64 current vertices, m.
         face_normals_out: (F, 3) float64, m^2 (written).
     """
-    for f in range(faces.shape[0]):
+    for f in prange(faces.shape[0]):
         a = faces[f, 0]
         b = faces[f, 1]
         c = faces[f, 2]
@@ -119,12 +119,12 @@ def face_area_normals(faces, vertices_in, face_normals_out):
         face_normals_out[f, 2] = ux * wy - uy * wx
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def gather_vertex_normals(vertex_face_offsets, vertex_face_ids, face_normals_in, normals_out):
     """Unit vertex normals: the normalised sum of the incident faces' area normals.
 
     Gathering over the vertex -> face CSR (instead of scattering from faces) makes every vertex
-    independent (the loop may become a ``prange`` without races or thread-dependent results) and
+    independent (the loop is a ``prange`` without races or thread-dependent results) and
     fixes the summation order (ascending face id). A vertex in no face, or whose sum vanishes, gets the zero vector.
 
     Args:
@@ -133,7 +133,7 @@ def gather_vertex_normals(vertex_face_offsets, vertex_face_ids, face_normals_in,
         face_normals_in: (F, 3) float64 area normals from :func:`face_area_normals`, m^2.
         normals_out: (V, 3) float64 unit normals (written).
     """
-    for v in range(vertex_face_offsets.shape[0] - 1):
+    for v in prange(vertex_face_offsets.shape[0] - 1):
         nx = 0.0
         ny = 0.0
         nz = 0.0
