@@ -32,8 +32,9 @@ def determinant9(f00, f01, f02, f10, f11, f12, f20, f21, f22):
 
 
 @njit(cache=True, inline="always")
-def solve_symmetric3(i00, i01, i02, i11, i12, i22, bx, by, bz):
-    """``I^-1 b`` for a symmetric 3x3 ``I`` (an inertia tensor); zeros when ``I`` is singular."""
+def inverse_symmetric3(i00, i01, i02, i11, i12, i22):
+    """The six entries ``(00, 01, 02, 11, 12, 22)`` of ``I^-1`` for a symmetric 3x3 ``I`` (an
+    inertia tensor); zeros when ``I`` is singular."""
     c00 = i11 * i22 - i12 * i12
     c01 = i02 * i12 - i01 * i22
     c02 = i01 * i12 - i02 * i11
@@ -42,11 +43,19 @@ def solve_symmetric3(i00, i01, i02, i11, i12, i22, bx, by, bz):
     c22 = i00 * i11 - i01 * i01
     det = i00 * c00 + i01 * c01 + i02 * c02
     if not det > 1e-300:
-        return 0.0, 0.0, 0.0
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    inv = 1.0 / det
+    return c00 * inv, c01 * inv, c02 * inv, c11 * inv, c12 * inv, c22 * inv
+
+
+@njit(cache=True, inline="always")
+def solve_symmetric3(i00, i01, i02, i11, i12, i22, bx, by, bz):
+    """``I^-1 b`` for a symmetric 3x3 ``I`` (an inertia tensor); zeros when ``I`` is singular."""
+    a00, a01, a02, a11, a12, a22 = inverse_symmetric3(i00, i01, i02, i11, i12, i22)
     return (
-        (c00 * bx + c01 * by + c02 * bz) / det,
-        (c01 * bx + c11 * by + c12 * bz) / det,
-        (c02 * bx + c12 * by + c22 * bz) / det,
+        a00 * bx + a01 * by + a02 * bz,
+        a01 * bx + a11 * by + a12 * bz,
+        a02 * bx + a12 * by + a22 * bz,
     )
 
 

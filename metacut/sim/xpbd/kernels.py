@@ -21,6 +21,7 @@ from metacut.sim.xpbd.constraints import (
     closest_on_segment,
     determinant9,
     extract_rotation,
+    inverse_symmetric3,
     solve_symmetric3,
     xpbd_delta_lambda,
 )
@@ -156,33 +157,101 @@ def volume_terms(f00, f01, f02, f10, f11, f12, f20, f21, f22):
 
 
 @njit(cache=True, parallel=True)
-def cluster_cofactors(x_start, w, cluster_offsets, cluster_points, cluster_shape, cofactors, norms):
-    """Per cluster, at the start of the substep: ``cof(F)`` (S, 9) and ``sum_p w_p |cof D_p|^2``.
+def substep_start(
+    x_start,
+    w,
+    masses,
+    cluster_offsets,
+    cluster_points,
+    cluster_shape,
+    cluster_volumes,
+    cluster_order,
+    cluster_part_offsets,
+    centre_points,
+    neighbor_offsets,
+    neighbor_indices,
+    use_global,
+    cofactors,
+    norms,
+    laplacian_frames,
+    gradient,
+):
+    """The gradients the sweeps of a substep share, from the positions at its start.
 
-    The volume constraints use these gradients through the substep (like the links' start
-    directions), which keeps angular momentum exactly and saves a pass per sweep. Clusters are
-    independent here: halves of them run side by side.
+    Per cluster: ``cof(F)`` (S, 9) and ``sum_p w_p |cof D_p|^2`` (S,) for the volume
+    constraints; the Laplacian group's frame (S, 12): the start Laplacian ``c_m - mean_j c_j``,
+    the group's centre of mass and its inverse inertia (six entries) about it; and, when
+    ``use_global``, the global volume gradient ``sum_i V_i cof_i D_p`` (P, 3). Start gradients
+    keep angular momentum exactly (like the links' start directions) and save a pass per sweep.
+    The parts run side by side (each scatters into its own points), then the clusters between.
     """
-    count = cluster_offsets.shape[0] - 1
-    for part in prange(SOLVER_PARTS):
-        _cluster_cofactors(
+    gradient[:, :] = 0.0
+    for group in prange(SOLVER_PARTS):
+        _substep_start_group(
             x_start,
             w,
+            masses,
             cluster_offsets,
             cluster_points,
             cluster_shape,
+            cluster_volumes,
+            cluster_order,
+            centre_points,
+            neighbor_offsets,
+            neighbor_indices,
+            use_global,
             cofactors,
             norms,
-            part * count // SOLVER_PARTS,
-            (part + 1) * count // SOLVER_PARTS,
+            laplacian_frames,
+            gradient,
+            cluster_part_offsets[group],
+            cluster_part_offsets[group + 1],
         )
+    _substep_start_group(
+        x_start,
+        w,
+        masses,
+        cluster_offsets,
+        cluster_points,
+        cluster_shape,
+        cluster_volumes,
+        cluster_order,
+        centre_points,
+        neighbor_offsets,
+        neighbor_indices,
+        use_global,
+        cofactors,
+        norms,
+        laplacian_frames,
+        gradient,
+        cluster_part_offsets[SOLVER_PARTS],
+        cluster_part_offsets[SOLVER_PARTS + 1],
+    )
 
 
 @njit(cache=True)
-def _cluster_cofactors(
-    x_start, w, cluster_offsets, cluster_points, cluster_shape, cofactors, norms, first, last
+def _substep_start_group(
+    x_start,
+    w,
+    masses,
+    cluster_offsets,
+    cluster_points,
+    cluster_shape,
+    cluster_volumes,
+    cluster_order,
+    centre_points,
+    neighbor_offsets,
+    neighbor_indices,
+    use_global,
+    cofactors,
+    norms,
+    laplacian_frames,
+    gradient,
+    first,
+    last,
 ):
-    for i in range(first, last):
+    for k in range(first, last):
+        i = cluster_order[k]
         start = cluster_offsets[i]
         stop = cluster_offsets[i + 1]
         f00, f01, f02, f10, f11, f12, f20, f21, f22 = cluster_gradient(
@@ -194,6 +263,7 @@ def _cluster_cofactors(
         cofactors[i, 0], cofactors[i, 1], cofactors[i, 2] = c00, c01, c02
         cofactors[i, 3], cofactors[i, 4], cofactors[i, 5] = c10, c11, c12
         cofactors[i, 6], cofactors[i, 7], cofactors[i, 8] = c20, c21, c22
+        volume = cluster_volumes[i]
         total = 0.0
         for c in range(start, stop):
             p = cluster_points[c]
@@ -202,7 +272,69 @@ def _cluster_cofactors(
             g1 = c10 * d0 + c11 * d1 + c12 * d2
             g2 = c20 * d0 + c21 * d1 + c22 * d2
             total += w[p] * (g0 * g0 + g1 * g1 + g2 * g2)
+            if use_global:
+                gradient[p, 0] += volume * g0
+                gradient[p, 1] += volume * g1
+                gradient[p, 2] += volume * g2
         norms[i] = total
+        _laplacian_frame(
+            x_start, masses, centre_points, neighbor_offsets, neighbor_indices, i, laplacian_frames
+        )
+
+
+@njit(cache=True, inline="always")
+def _laplacian_frame(x, masses, centre_points, neighbor_offsets, neighbor_indices, m, frames):
+    """Sphere m's Laplacian group (its centre and its neighbours' centres) at ``x``: the
+    Laplacian ``c_m - mean_j c_j``, the centre of mass, and the inverse inertia about it
+    (second moments taken about ``c_m`` first, which keeps the subtraction well conditioned)."""
+    start = neighbor_offsets[m]
+    stop = neighbor_offsets[m + 1]
+    pm = centre_points[m]
+    ox, oy, oz = x[pm, 0], x[pm, 1], x[pm, 2]
+    total = masses[pm]
+    sx = sy = sz = 0.0
+    mx = my = mz = 0.0
+    sxx = sxy = sxz = syy = syz = szz = 0.0
+    for k in range(start, stop):
+        q = centre_points[neighbor_indices[k]]
+        m_q = masses[q]
+        rx, ry, rz = x[q, 0] - ox, x[q, 1] - oy, x[q, 2] - oz
+        sx += rx
+        sy += ry
+        sz += rz
+        total += m_q
+        mx += m_q * rx
+        my += m_q * ry
+        mz += m_q * rz
+        sxx += m_q * rx * rx
+        sxy += m_q * rx * ry
+        sxz += m_q * rx * rz
+        syy += m_q * ry * ry
+        syz += m_q * ry * rz
+        szz += m_q * rz * rz
+    n = stop - start
+    inv_n = 1.0 / n if n > 0 else 0.0
+    frames[m, 0] = -sx * inv_n
+    frames[m, 1] = -sy * inv_n
+    frames[m, 2] = -sz * inv_n
+    cx, cy, cz = mx / total, my / total, mz / total
+    frames[m, 3] = ox + cx
+    frames[m, 4] = oy + cy
+    frames[m, 5] = oz + cz
+    # Second moments about the centre of mass, then the inertia tensor r^2 I - r r^T.
+    xx = sxx - total * cx * cx
+    xy = sxy - total * cx * cy
+    xz = sxz - total * cx * cz
+    yy = syy - total * cy * cy
+    yz = syz - total * cy * cz
+    zz = szz - total * cz * cz
+    a00, a01, a02, a11, a12, a22 = inverse_symmetric3(yy + zz, -xy, -xz, xx + zz, -yz, xx + yy)
+    frames[m, 6] = a00
+    frames[m, 7] = a01
+    frames[m, 8] = a02
+    frames[m, 9] = a11
+    frames[m, 10] = a12
+    frames[m, 11] = a22
 
 
 @njit(cache=True)
@@ -251,7 +383,7 @@ def solve_cluster_volumes(
             x[p, 2] += s * (c20 * d0 + c21 * d1 + c22 * d2)
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def solve_global_volume(
     x,
     w,
@@ -260,42 +392,35 @@ def solve_global_volume(
     cluster_shape,
     rest_dets,
     cluster_volumes,
-    cofactors,
     compliance,
+    gradient,
     lam,
     inv_h2,
-    gradient,
+    partial,
 ):
     """One constraint on the summed cluster volume, ``C = sum_i V_i (det F_i - 1)``, with the
-    gradient ``sum_i V_i cof_i D_p`` from the substep's start. ``lam`` is a one-element array;
-    ``gradient`` a (P, 3) work array.
-    """
-    gradient[:, :] = 0.0
+    gradient ``sum_i V_i cof_i D_p`` (P, 3) from :func:`substep_start`. ``lam`` is a
+    one-element array; ``partial`` a (SOLVER_PARTS,) work array (the halves' sums, added in a
+    fixed order)."""
+    count = cluster_offsets.shape[0] - 1
+    for part in prange(SOLVER_PARTS):
+        total = 0.0
+        for i in range(part * count // SOLVER_PARTS, (part + 1) * count // SOLVER_PARTS):
+            f00, f01, f02, f10, f11, f12, f20, f21, f22 = cluster_gradient(
+                x, cluster_points, cluster_shape, cluster_offsets[i], cluster_offsets[i + 1]
+            )
+            det = determinant9(f00, f01, f02, f10, f11, f12, f20, f21, f22)
+            total += cluster_volumes[i] * (det - rest_dets[i])
+        partial[part] = total
     c_value = 0.0
-    for i in range(cluster_offsets.shape[0] - 1):
-        start = cluster_offsets[i]
-        stop = cluster_offsets[i + 1]
-        f00, f01, f02, f10, f11, f12, f20, f21, f22 = cluster_gradient(
-            x, cluster_points, cluster_shape, start, stop
-        )
-        det = determinant9(f00, f01, f02, f10, f11, f12, f20, f21, f22)
-        volume = cluster_volumes[i]
-        c_value += volume * (det - rest_dets[i])
-        c00, c01, c02 = cofactors[i, 0], cofactors[i, 1], cofactors[i, 2]
-        c10, c11, c12 = cofactors[i, 3], cofactors[i, 4], cofactors[i, 5]
-        c20, c21, c22 = cofactors[i, 6], cofactors[i, 7], cofactors[i, 8]
-        for c in range(start, stop):
-            p = cluster_points[c]
-            d0, d1, d2 = cluster_shape[c, 0], cluster_shape[c, 1], cluster_shape[c, 2]
-            gradient[p, 0] += volume * (c00 * d0 + c01 * d1 + c02 * d2)
-            gradient[p, 1] += volume * (c10 * d0 + c11 * d1 + c12 * d2)
-            gradient[p, 2] += volume * (c20 * d0 + c21 * d1 + c22 * d2)
+    for part in range(SOLVER_PARTS):
+        c_value += partial[part]
     gradient_norm = 0.0
     for p in range(x.shape[0]):
         gradient_norm += w[p] * (gradient[p, 0] ** 2 + gradient[p, 1] ** 2 + gradient[p, 2] ** 2)
     dl = xpbd_delta_lambda(c_value, lam[0], gradient_norm, compliance * inv_h2)
     lam[0] += dl
-    for p in range(x.shape[0]):
+    for p in prange(x.shape[0]):
         for a in range(3):
             x[p, a] += w[p] * gradient[p, a] * dl
 
@@ -340,16 +465,15 @@ def solve_laplacian(
     x,
     x_start,
     w,
-    masses,
     centre_points,
     neighbor_offsets,
     neighbor_indices,
     laplacian_rest,
     compliances,
     rotations,
+    laplacian_frames,
     lam,
     inv_h2,
-    moves,
     order,
     first,
     last,
@@ -361,7 +485,9 @@ def solve_laplacian(
     The goal ``R_m L_m`` turns with the neighbourhood, whose rotation depends on the positions;
     the rotational part of each correction (about the group's centre of mass) is removed, which
     is what that dependence contributes to first order, so the constraint exerts no net torque
-    and angular momentum is kept. ``moves`` is a (max group size, 3) work array.
+    and angular momentum is kept. With the moves ``w_m d`` and ``-w_j d / n`` the correction's
+    angular momentum is ``(c_m - mean_j c_j) x d`` at the substep's start; the group's inverse
+    inertia and centre come from :func:`substep_start` (``laplacian_frames``).
     """
     for index in range(first, last):
         m = order[index]
@@ -395,70 +521,32 @@ def solve_laplacian(
         lam[m, 0] += dx
         lam[m, 1] += dy
         lam[m, 2] += dz
-        moves[0, 0] = w[pm] * dx
-        moves[0, 1] = w[pm] * dy
-        moves[0, 2] = w[pm] * dz
-        for k in range(start, stop):
-            s = -w[centre_points[neighbor_indices[k]]] * inv_n
-            moves[1 + k - start, 0] = s * dx
-            moves[1 + k - start, 1] = s * dy
-            moves[1 + k - start, 2] = s * dz
+        ox = oy = oz = 0.0
+        gx = gy = gz = 0.0
         if not pinned:
-            _remove_rotation(
-                x_start, masses, centre_points, neighbor_indices, pm, start, stop, moves
-            )
-        x[pm, 0] += moves[0, 0]
-        x[pm, 1] += moves[0, 1]
-        x[pm, 2] += moves[0, 2]
+            frame = laplacian_frames[m]
+            sx, sy, sz = frame[0], frame[1], frame[2]
+            tx = sy * dz - sz * dy
+            ty = sz * dx - sx * dz
+            tz = sx * dy - sy * dx
+            ox = frame[6] * tx + frame[7] * ty + frame[8] * tz
+            oy = frame[7] * tx + frame[9] * ty + frame[10] * tz
+            oz = frame[8] * tx + frame[10] * ty + frame[11] * tz
+            gx, gy, gz = frame[3], frame[4], frame[5]
+        _move_spun(x, x_start, pm, w[pm] * dx, w[pm] * dy, w[pm] * dz, ox, oy, oz, gx, gy, gz)
         for k in range(start, stop):
             q = centre_points[neighbor_indices[k]]
-            x[q, 0] += moves[1 + k - start, 0]
-            x[q, 1] += moves[1 + k - start, 1]
-            x[q, 2] += moves[1 + k - start, 2]
+            s = -w[q] * inv_n
+            _move_spun(x, x_start, q, s * dx, s * dy, s * dz, ox, oy, oz, gx, gy, gz)
 
 
 @njit(cache=True, inline="always")
-def _remove_rotation(x, masses, centre_points, neighbor_indices, pm, start, stop, moves):
-    """Subtract from ``moves`` (rows: sphere m, then its neighbours) the rigid rotation about
-    the group's centre of mass that carries the same angular momentum (positions at the start
-    of the substep, so the removal is exact in the discrete momentum)."""
-    total = masses[pm]
-    cx = masses[pm] * x[pm, 0]
-    cy = masses[pm] * x[pm, 1]
-    cz = masses[pm] * x[pm, 2]
-    for k in range(start, stop):
-        q = centre_points[neighbor_indices[k]]
-        total += masses[q]
-        cx += masses[q] * x[q, 0]
-        cy += masses[q] * x[q, 1]
-        cz += masses[q] * x[q, 2]
-    cx /= total
-    cy /= total
-    cz /= total
-    tx = ty = tz = 0.0
-    i00 = i01 = i02 = i11 = i12 = i22 = 0.0
-    for row in range(stop - start + 1):
-        q = pm if row == 0 else centre_points[neighbor_indices[start + row - 1]]
-        m = masses[q]
-        rx, ry, rz = x[q, 0] - cx, x[q, 1] - cy, x[q, 2] - cz
-        dx, dy, dz = moves[row, 0], moves[row, 1], moves[row, 2]
-        tx += m * (ry * dz - rz * dy)
-        ty += m * (rz * dx - rx * dz)
-        tz += m * (rx * dy - ry * dx)
-        r2 = rx * rx + ry * ry + rz * rz
-        i00 += m * (r2 - rx * rx)
-        i01 -= m * rx * ry
-        i02 -= m * rx * rz
-        i11 += m * (r2 - ry * ry)
-        i12 -= m * ry * rz
-        i22 += m * (r2 - rz * rz)
-    ox, oy, oz = solve_symmetric3(i00, i01, i02, i11, i12, i22, tx, ty, tz)
-    for row in range(stop - start + 1):
-        q = pm if row == 0 else centre_points[neighbor_indices[start + row - 1]]
-        rx, ry, rz = x[q, 0] - cx, x[q, 1] - cy, x[q, 2] - cz
-        moves[row, 0] -= oy * rz - oz * ry
-        moves[row, 1] -= oz * rx - ox * rz
-        moves[row, 2] -= ox * ry - oy * rx
+def _move_spun(x, x_start, q, mx, my, mz, ox, oy, oz, gx, gy, gz):
+    """``x_q += m - omega x (x_start_q - g)``: a move less the rigid spin ``omega`` about g."""
+    rx, ry, rz = x_start[q, 0] - gx, x_start[q, 1] - gy, x_start[q, 2] - gz
+    x[q, 0] += mx - (oy * rz - oz * ry)
+    x[q, 1] += my - (oz * rx - ox * rz)
+    x[q, 2] += mz - (ox * ry - oy * rx)
 
 
 @njit(cache=True, parallel=True)
@@ -466,7 +554,6 @@ def sweep(
     x,
     x_start,
     w,
-    masses,
     link_points,
     rest_lengths,
     link_compliances,
@@ -486,6 +573,7 @@ def sweep(
     rotations,
     cofactors,
     cofactor_norms,
+    laplacian_frames,
     inv_h2,
     gamma,
     first,
@@ -495,19 +583,14 @@ def sweep(
     lam_links,
     lam_volumes,
     lam_laplacian,
-    laplacian_moves,
 ):
     """One Gauss-Seidel sweep of links, cluster volumes and (when ``laplacian``) Laplacian
-    coordinates: the parts side by side, then the constraints between them.
-
-    ``laplacian_moves`` is a (SOLVER_PARTS + 1, max group size, 3) work array, a slice per group.
-    """
+    coordinates: the parts side by side, then the constraints between them."""
     for group in prange(SOLVER_PARTS):
         _sweep_group(
             x,
             x_start,
             w,
-            masses,
             link_points,
             rest_lengths,
             link_compliances,
@@ -527,6 +610,7 @@ def sweep(
             rotations,
             cofactors,
             cofactor_norms,
+            laplacian_frames,
             inv_h2,
             gamma,
             first,
@@ -536,14 +620,12 @@ def sweep(
             lam_links,
             lam_volumes,
             lam_laplacian,
-            laplacian_moves[group],
             group,
         )
     _sweep_group(
         x,
         x_start,
         w,
-        masses,
         link_points,
         rest_lengths,
         link_compliances,
@@ -563,6 +645,7 @@ def sweep(
         rotations,
         cofactors,
         cofactor_norms,
+        laplacian_frames,
         inv_h2,
         gamma,
         first,
@@ -572,7 +655,6 @@ def sweep(
         lam_links,
         lam_volumes,
         lam_laplacian,
-        laplacian_moves[SOLVER_PARTS],
         SOLVER_PARTS,
     )
 
@@ -582,7 +664,6 @@ def _sweep_group(
     x,
     x_start,
     w,
-    masses,
     link_points,
     rest_lengths,
     link_compliances,
@@ -602,6 +683,7 @@ def _sweep_group(
     rotations,
     cofactors,
     cofactor_norms,
+    laplacian_frames,
     inv_h2,
     gamma,
     first,
@@ -611,10 +693,9 @@ def _sweep_group(
     lam_links,
     lam_volumes,
     lam_laplacian,
-    moves,
     group,
 ):
-    """Links, volumes and Laplacian coordinates of one group (a part, or the cross links)."""
+    """Links, volumes and Laplacian coordinates of one group (a part, or those between)."""
     solve_links(
         x,
         x_start,
@@ -652,16 +733,15 @@ def _sweep_group(
             x,
             x_start,
             w,
-            masses,
             centre_points,
             neighbor_offsets,
             neighbor_indices,
             laplacian_rest,
             laplacian_compliances,
             rotations,
+            laplacian_frames,
             lam_laplacian,
             inv_h2,
-            moves,
             cluster_order,
             cluster_part_offsets[group],
             cluster_part_offsets[group + 1],
@@ -977,7 +1057,8 @@ def advance_frame(
     tool_moves,
     f,
     shell_sums,
-    laplacian_moves,
+    laplacian_frames,
+    global_partial,
     cofactors,
     cofactor_norms,
     link_dirs,
@@ -1001,7 +1082,7 @@ def advance_frame(
     torque_sum[:, :] = 0.0
     use_global = np.isfinite(global_compliance)
     gamma = beta * inv_h
-    decay = np.exp(-damping_rate * h)
+    decay = np.exp(-damping_rate * dt)
     sphere_rotations(x, cluster_offsets, cluster_points, cluster_shape, quaternions, rotations, f)
     for s in range(substeps):
         alpha = (s + 1.0) / substeps
@@ -1036,15 +1117,30 @@ def advance_frame(
         lam_grasps[:, :] = 0.0
         contact_depths[:] = 0.0
         contact_tools[:] = NO_CONTACT
-        cluster_cofactors(
-            x_prev, w, cluster_offsets, cluster_points, cluster_shape, cofactors, cofactor_norms
+        substep_start(
+            x_prev,
+            w,
+            masses,
+            cluster_offsets,
+            cluster_points,
+            cluster_shape,
+            cluster_volumes,
+            cluster_order,
+            cluster_part_offsets,
+            centre_points,
+            neighbor_offsets,
+            neighbor_indices,
+            use_global,
+            cofactors,
+            cofactor_norms,
+            laplacian_frames,
+            gradient,
         )
         for iteration in range(iterations):
             sweep(
                 x,
                 x_prev,
                 w,
-                masses,
                 link_points,
                 rest_lengths,
                 link_compliances,
@@ -1064,6 +1160,7 @@ def advance_frame(
                 rotations,
                 cofactors,
                 cofactor_norms,
+                laplacian_frames,
                 inv_h2,
                 gamma,
                 iteration == 0,
@@ -1073,7 +1170,6 @@ def advance_frame(
                 lam_links,
                 lam_volumes,
                 lam_laplacian,
-                laplacian_moves,
             )
             solve_attachments(x, w, pin_points, pin_targets, pin_compliances, lam_pins, inv_h2)
             solve_attachments(
@@ -1094,11 +1190,11 @@ def advance_frame(
                     cluster_shape,
                     rest_dets,
                     cluster_volumes,
-                    cofactors,
                     global_compliance,
+                    gradient,
                     lam_global,
                     inv_h2,
-                    gradient,
+                    global_partial,
                 )
             solve_contacts(
                 x,
@@ -1134,8 +1230,8 @@ def advance_frame(
             x, grasp_points, grasp_tools, lam_grasps, inv_h2, tool_tips, force_sum, torque_sum
         )
         update_velocities(x, x_prev, v, inv_h)
-        if damping_rate > 0.0:
-            damp_deformation(x, v, masses, w, point_shells, shell_count, decay, shell_sums)
+    if damping_rate > 0.0:
+        damp_deformation(x, v, masses, w, point_shells, shell_count, decay, shell_sums)
     sphere_rotations(x, cluster_offsets, cluster_points, cluster_shape, quaternions, rotations, f)
     for t in range(force_sum.shape[0]):
         for a in range(3):

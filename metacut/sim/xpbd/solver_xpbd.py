@@ -19,8 +19,10 @@ class SolverXPBD:
 
     Per substep: predict; then ``iterations`` Gauss-Seidel sweeps over links, cluster volumes,
     rotation-aware Laplacian coordinates (first sweep), pins and grasps, and contacts; the
-    global volume (last sweep, before its contacts); then friction, velocities and deformation
-    damping.
+    global volume (last sweep, before its contacts); then friction and velocities. Once per
+    frame, after the last substep, velocities are damped toward each shell's rigid motion
+    (``exp(-damping dt)``). The two halves of the body are swept side by side
+    (``metacut.model.body.SOLVER_PARTS``).
 
     Args:
         model: the body.
@@ -67,8 +69,8 @@ class SolverXPBD:
         self._contact_depths = np.empty(points)
         self._f = np.empty((SOLVER_PARTS, 3, 3))
         self._shell_sums = np.empty((model.shell_count, 22))
-        group = int(np.diff(model.sphere_neighbor_offsets).max(initial=0)) + 1
-        self._laplacian_moves = np.empty((SOLVER_PARTS + 1, group, 3))
+        self._laplacian_frames = np.empty((spheres, 12))
+        self._global_partial = np.empty(SOLVER_PARTS)
         self._cofactors = np.empty((spheres, 9))
         self._cofactor_norms = np.empty(spheres)
         self._link_dirs = np.empty((model.link_count, 5))
@@ -199,7 +201,8 @@ class SolverXPBD:
             self._tool_moves,
             self._f,
             self._shell_sums,
-            self._laplacian_moves,
+            self._laplacian_frames,
+            self._global_partial,
             self._cofactors,
             self._cofactor_norms,
             self._link_dirs,
