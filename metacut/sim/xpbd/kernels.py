@@ -43,6 +43,17 @@ def predict(x, v, x_prev, w, gravity, h):
                 x[p, k] += h * v[p, k]
 
 
+@njit(cache=True, parallel=True)
+def link_denominators(w, link_points, compliances, inv_h2, gamma, inverse_denominators):
+    """``1 / ((1 + gamma)(w_p + w_q) + alpha~)`` per link, the XPBD denominator of a unit
+    gradient: fixed over a frame (the inverse masses and the substep are), 0 where both ends
+    are held and the link is hard (then it is skipped)."""
+    for e in prange(link_points.shape[0]):
+        denominator = (1.0 + gamma) * (w[link_points[e, 0]] + w[link_points[e, 1]])
+        denominator += compliances[e] * inv_h2
+        inverse_denominators[e] = 1.0 / denominator if denominator > 0.0 else 0.0
+
+
 @njit(cache=True)
 def solve_links(
     x,
@@ -51,6 +62,7 @@ def solve_links(
     link_points,
     rest_lengths,
     compliances,
+    inverse_denominators,
     directions,
     lam,
     inv_h2,
@@ -62,52 +74,44 @@ def solve_links(
 ):
     """Distance constraints ``C = |x_p - x_q| - l`` on links ``start:stop`` (one sweep).
 
-    The correction runs along the link's difference at the start of the substep, ``s``, as
-    ``g = s / l`` (no square root; |g| ~ 1). ``directions`` (L, 5) keeps ``s``, the inverse XPBD
-    denominator and ``1 / l``, written in the ``first`` sweep of the substep when later sweeps
-    will read them (``keep``). Every correction
-    then has ``sum m x_start x dx = 0``, so angular momentum is conserved exactly (with the
-    current direction it is kept only to first order in h). Rayleigh damping is folded in
-    (Macklin et al. 2016 eq. 26): ``gamma = beta / h`` for a stiffness-proportional damping
-    time beta, ``dlambda = (-C - alpha~ lambda - gamma g . (dx_p - dx_q)) / ((1 + gamma) w_sum
-    |g|^2 + alpha~)``; rigid motion is not damped.
+    The correction runs along the link's unit direction at the start of the substep, ``n``
+    (computed in the ``first`` sweep, kept in ``directions`` (L, 3) when later sweeps will read
+    it: ``keep``). Every correction then has ``sum m x_start x dx = 0``, so angular momentum is
+    conserved exactly (with the current direction it is kept only to first order in h). A unit
+    gradient also bounds each correction's effect on C by C itself (``|n . n_now| <= 1``), so a
+    link squeezed or turned within the substep cannot be overcorrected. Rayleigh damping is
+    folded in (Macklin et al. 2016 eq. 26): ``gamma = beta / h`` for a stiffness-proportional
+    damping time beta, ``dlambda = (-C - alpha~ lambda - gamma n . (dx_p - dx_q)) / ((1 +
+    gamma) w_sum + alpha~)`` (``inverse_denominators`` from :func:`link_denominators`); rigid
+    motion is not damped.
     """
     for e in range(start, stop):
-        p = link_points[e, 0]
-        q = link_points[e, 1]
-        if first:
-            inv = 1.0 / rest_lengths[e]
-            sx = x_start[p, 0] - x_start[q, 0]
-            sy = x_start[p, 1] - x_start[q, 1]
-            sz = x_start[p, 2] - x_start[q, 2]
-            g2 = (sx * sx + sy * sy + sz * sz) * inv * inv
-            denominator = (1.0 + gamma) * (w[p] + w[q]) * g2 + compliances[e] * inv_h2
-            inverse_denominator = 0.0
-            if g2 > 1e-24 and denominator > 0.0:
-                inverse_denominator = 1.0 / denominator
-            if keep:
-                directions[e, 0] = sx
-                directions[e, 1] = sy
-                directions[e, 2] = sz
-                directions[e, 3] = inverse_denominator
-                directions[e, 4] = inv
-        else:
-            inverse_denominator = directions[e, 3]
-            inv = directions[e, 4]
-            sx = directions[e, 0]
-            sy = directions[e, 1]
-            sz = directions[e, 2]
+        inverse_denominator = inverse_denominators[e]
         if inverse_denominator == 0.0:
             continue
-        nx = sx * inv
-        ny = sy * inv
-        nz = sz * inv
+        p = link_points[e, 0]
+        q = link_points[e, 1]
+        sx = x_start[p, 0] - x_start[q, 0]
+        sy = x_start[p, 1] - x_start[q, 1]
+        sz = x_start[p, 2] - x_start[q, 2]
+        if first:
+            length_squared = sx * sx + sy * sy + sz * sz
+            inv = 1.0 / np.sqrt(length_squared) if length_squared > 1e-30 else 0.0
+            nx = sx * inv
+            ny = sy * inv
+            nz = sz * inv
+            if keep:
+                directions[e, 0] = nx
+                directions[e, 1] = ny
+                directions[e, 2] = nz
+        else:
+            nx = directions[e, 0]
+            ny = directions[e, 1]
+            nz = directions[e, 2]
         dx = x[p, 0] - x[q, 0]
         dy = x[p, 1] - x[q, 1]
         dz = x[p, 2] - x[q, 2]
         d = np.sqrt(dx * dx + dy * dy + dz * dz)
-        # g = (x_p - x_q)_start / l: parallel to the start direction and |g| ~ 1 without a square
-        # root; |g|^2 enters the denominator, g . (change since the start) the damping rate.
         rate = (dx - sx) * nx + (dy - sy) * ny + (dz - sz) * nz
         alpha_tilde = compliances[e] * inv_h2
         dl = (rest_lengths[e] - d - alpha_tilde * lam[e] - gamma * rate) * inverse_denominator
@@ -558,6 +562,7 @@ def sweep(
     rest_lengths,
     link_compliances,
     link_part_offsets,
+    link_inverse_denominators,
     cluster_offsets,
     cluster_points,
     cluster_shape,
@@ -595,6 +600,7 @@ def sweep(
             rest_lengths,
             link_compliances,
             link_part_offsets,
+            link_inverse_denominators,
             cluster_offsets,
             cluster_points,
             cluster_shape,
@@ -630,6 +636,7 @@ def sweep(
         rest_lengths,
         link_compliances,
         link_part_offsets,
+        link_inverse_denominators,
         cluster_offsets,
         cluster_points,
         cluster_shape,
@@ -668,6 +675,7 @@ def _sweep_group(
     rest_lengths,
     link_compliances,
     link_part_offsets,
+    link_inverse_denominators,
     cluster_offsets,
     cluster_points,
     cluster_shape,
@@ -703,6 +711,7 @@ def _sweep_group(
         link_points,
         rest_lengths,
         link_compliances,
+        link_inverse_denominators,
         link_dirs,
         lam_links,
         inv_h2,
@@ -1061,6 +1070,7 @@ def advance_frame(
     global_partial,
     cofactors,
     cofactor_norms,
+    link_inverse_denominators,
     link_dirs,
     force_sum,
     torque_sum,
@@ -1083,6 +1093,7 @@ def advance_frame(
     use_global = np.isfinite(global_compliance)
     gamma = beta * inv_h
     decay = np.exp(-damping_rate * dt)
+    link_denominators(w, link_points, link_compliances, inv_h2, gamma, link_inverse_denominators)
     sphere_rotations(x, cluster_offsets, cluster_points, cluster_shape, quaternions, rotations, f)
     for s in range(substeps):
         alpha = (s + 1.0) / substeps
@@ -1145,6 +1156,7 @@ def advance_frame(
                 rest_lengths,
                 link_compliances,
                 link_part_offsets,
+                link_inverse_denominators,
                 cluster_offsets,
                 cluster_points,
                 cluster_shape,

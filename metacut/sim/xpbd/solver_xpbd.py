@@ -73,7 +73,8 @@ class SolverXPBD:
         self._global_partial = np.empty(SOLVER_PARTS)
         self._cofactors = np.empty((spheres, 9))
         self._cofactor_norms = np.empty(spheres)
-        self._link_dirs = np.empty((model.link_count, 5))
+        self._link_inverse_denominators = np.empty(model.link_count)
+        self._link_dirs = np.empty((model.link_count, 3))
         self._rest_spans = _neighbor_spans(model, model.point_rest_positions)
         self._rest_dets = np.empty(spheres)
         self._laplacian_rest = np.empty((spheres, 3))
@@ -205,6 +206,7 @@ class SolverXPBD:
             self._global_partial,
             self._cofactors,
             self._cofactor_norms,
+            self._link_inverse_denominators,
             self._link_dirs,
             state_out.tool_forces,
             state_out.tool_torques,
