@@ -43,79 +43,76 @@ def predict(x, v, x_prev, w, gravity, h):
                 x[p, k] += h * v[p, k]
 
 
+#: Columns of the per-link work array ``link_work`` (L, 8): rest length (m), alpha~ = compliance
+#: / h^2, the inverse XPBD denominator, the unit start direction (3), the start length (m), and
+#: the multiplier lambda. One row per link keeps a sweep on one stream of memory.
+LINK_REST, LINK_ALPHA, LINK_INVERSE, LINK_NX, LINK_NY, LINK_NZ, LINK_START, LINK_LAMBDA = range(8)
+
+
 @njit(cache=True, parallel=True)
-def link_denominators(w, link_points, compliances, inv_h2, gamma, inverse_denominators):
-    """``1 / ((1 + gamma)(w_p + w_q) + alpha~)`` per link, the XPBD denominator of a unit
-    gradient: fixed over a frame (the inverse masses and the substep are), 0 where both ends
-    are held and the link is hard (then it is skipped)."""
+def link_frame_start(w, link_points, rest_lengths, compliances, inv_h2, gamma, link_work):
+    """Fill the frame-constant columns of ``link_work``: rest length, ``alpha~`` and the XPBD
+    denominator of a unit gradient ``1 / ((1 + gamma)(w_p + w_q) + alpha~)`` (the inverse masses
+    and the substep are fixed over a frame); 0 where both ends are held and the link is hard
+    (then it is skipped)."""
     for e in prange(link_points.shape[0]):
-        denominator = (1.0 + gamma) * (w[link_points[e, 0]] + w[link_points[e, 1]])
-        denominator += compliances[e] * inv_h2
-        inverse_denominators[e] = 1.0 / denominator if denominator > 0.0 else 0.0
+        alpha_tilde = compliances[e] * inv_h2
+        denominator = (1.0 + gamma) * (w[link_points[e, 0]] + w[link_points[e, 1]]) + alpha_tilde
+        link_work[e, LINK_REST] = rest_lengths[e]
+        link_work[e, LINK_ALPHA] = alpha_tilde
+        link_work[e, LINK_INVERSE] = 1.0 / denominator if denominator > 0.0 else 0.0
 
 
 @njit(cache=True)
-def solve_links(
-    x,
-    x_start,
-    w,
-    link_points,
-    rest_lengths,
-    compliances,
-    inverse_denominators,
-    directions,
-    lam,
-    inv_h2,
-    gamma,
-    first,
-    keep,
-    start,
-    stop,
-):
+def solve_links(x, x_start, w, link_points, link_work, gamma, first, start, stop):
     """Distance constraints ``C = |x_p - x_q| - l`` on links ``start:stop`` (one sweep).
 
     The correction runs along the link's unit direction at the start of the substep, ``n``
-    (computed in the ``first`` sweep, kept in ``directions`` (L, 3) when later sweeps will read
-    it: ``keep``). Every correction then has ``sum m x_start x dx = 0``, so angular momentum is
+    (computed in the ``first`` sweep of the substep, which also starts lambda at 0, and kept in
+    ``link_work``). Every correction then has ``sum m x_start x dx = 0``, so angular momentum is
     conserved exactly (with the current direction it is kept only to first order in h). A unit
     gradient also bounds each correction's effect on C by C itself (``|n . n_now| <= 1``), so a
     link squeezed or turned within the substep cannot be overcorrected. Rayleigh damping is
     folded in (Macklin et al. 2016 eq. 26): ``gamma = beta / h`` for a stiffness-proportional
     damping time beta, ``dlambda = (-C - alpha~ lambda - gamma n . (dx_p - dx_q)) / ((1 +
-    gamma) w_sum + alpha~)`` (``inverse_denominators`` from :func:`link_denominators`); rigid
-    motion is not damped.
+    gamma) w_sum + alpha~)``, with ``n . (dx_p - dx_q) = n . (x_p - x_q) - |s|`` for the start
+    difference ``s``; rigid motion is not damped.
     """
     for e in range(start, stop):
-        inverse_denominator = inverse_denominators[e]
+        inverse_denominator = link_work[e, LINK_INVERSE]
         if inverse_denominator == 0.0:
             continue
         p = link_points[e, 0]
         q = link_points[e, 1]
-        sx = x_start[p, 0] - x_start[q, 0]
-        sy = x_start[p, 1] - x_start[q, 1]
-        sz = x_start[p, 2] - x_start[q, 2]
         if first:
-            length_squared = sx * sx + sy * sy + sz * sz
-            inv = 1.0 / np.sqrt(length_squared) if length_squared > 1e-30 else 0.0
+            sx = x_start[p, 0] - x_start[q, 0]
+            sy = x_start[p, 1] - x_start[q, 1]
+            sz = x_start[p, 2] - x_start[q, 2]
+            start_length = np.sqrt(sx * sx + sy * sy + sz * sz)
+            inv = 1.0 / start_length if start_length > 1e-15 else 0.0
             nx = sx * inv
             ny = sy * inv
             nz = sz * inv
-            if keep:
-                directions[e, 0] = nx
-                directions[e, 1] = ny
-                directions[e, 2] = nz
+            link_work[e, LINK_NX] = nx
+            link_work[e, LINK_NY] = ny
+            link_work[e, LINK_NZ] = nz
+            link_work[e, LINK_START] = start_length
+            lam = 0.0
         else:
-            nx = directions[e, 0]
-            ny = directions[e, 1]
-            nz = directions[e, 2]
+            nx = link_work[e, LINK_NX]
+            ny = link_work[e, LINK_NY]
+            nz = link_work[e, LINK_NZ]
+            start_length = link_work[e, LINK_START]
+            lam = link_work[e, LINK_LAMBDA]
         dx = x[p, 0] - x[q, 0]
         dy = x[p, 1] - x[q, 1]
         dz = x[p, 2] - x[q, 2]
         d = np.sqrt(dx * dx + dy * dy + dz * dz)
-        rate = (dx - sx) * nx + (dy - sy) * ny + (dz - sz) * nz
-        alpha_tilde = compliances[e] * inv_h2
-        dl = (rest_lengths[e] - d - alpha_tilde * lam[e] - gamma * rate) * inverse_denominator
-        lam[e] += dl
+        rate = dx * nx + dy * ny + dz * nz - start_length
+        dl = (
+            link_work[e, LINK_REST] - d - link_work[e, LINK_ALPHA] * lam - gamma * rate
+        ) * inverse_denominator
+        link_work[e, LINK_LAMBDA] = lam + dl
         x[p, 0] += w[p] * dl * nx
         x[p, 1] += w[p] * dl * ny
         x[p, 2] += w[p] * dl * nz
@@ -559,10 +556,7 @@ def sweep(
     x_start,
     w,
     link_points,
-    rest_lengths,
-    link_compliances,
     link_part_offsets,
-    link_inverse_denominators,
     cluster_offsets,
     cluster_points,
     cluster_shape,
@@ -582,10 +576,8 @@ def sweep(
     inv_h2,
     gamma,
     first,
-    keep,
     laplacian,
-    link_dirs,
-    lam_links,
+    link_work,
     lam_volumes,
     lam_laplacian,
 ):
@@ -597,10 +589,7 @@ def sweep(
             x_start,
             w,
             link_points,
-            rest_lengths,
-            link_compliances,
             link_part_offsets,
-            link_inverse_denominators,
             cluster_offsets,
             cluster_points,
             cluster_shape,
@@ -620,10 +609,8 @@ def sweep(
             inv_h2,
             gamma,
             first,
-            keep,
             laplacian,
-            link_dirs,
-            lam_links,
+            link_work,
             lam_volumes,
             lam_laplacian,
             group,
@@ -633,10 +620,7 @@ def sweep(
         x_start,
         w,
         link_points,
-        rest_lengths,
-        link_compliances,
         link_part_offsets,
-        link_inverse_denominators,
         cluster_offsets,
         cluster_points,
         cluster_shape,
@@ -656,10 +640,8 @@ def sweep(
         inv_h2,
         gamma,
         first,
-        keep,
         laplacian,
-        link_dirs,
-        lam_links,
+        link_work,
         lam_volumes,
         lam_laplacian,
         SOLVER_PARTS,
@@ -672,10 +654,7 @@ def _sweep_group(
     x_start,
     w,
     link_points,
-    rest_lengths,
-    link_compliances,
     link_part_offsets,
-    link_inverse_denominators,
     cluster_offsets,
     cluster_points,
     cluster_shape,
@@ -695,10 +674,8 @@ def _sweep_group(
     inv_h2,
     gamma,
     first,
-    keep,
     laplacian,
-    link_dirs,
-    lam_links,
+    link_work,
     lam_volumes,
     lam_laplacian,
     group,
@@ -709,15 +686,9 @@ def _sweep_group(
         x_start,
         w,
         link_points,
-        rest_lengths,
-        link_compliances,
-        link_inverse_denominators,
-        link_dirs,
-        lam_links,
-        inv_h2,
+        link_work,
         gamma,
         first,
-        keep,
         link_part_offsets[group],
         link_part_offsets[group + 1],
     )
@@ -1049,7 +1020,6 @@ def advance_frame(
     rotations,
     w,
     x_prev,
-    lam_links,
     lam_volumes,
     lam_laplacian,
     lam_global,
@@ -1070,12 +1040,14 @@ def advance_frame(
     global_partial,
     cofactors,
     cofactor_norms,
-    link_inverse_denominators,
-    link_dirs,
+    link_work,
     force_sum,
     torque_sum,
 ):
     """Advance one frame of ``dt`` s in ``substeps`` XPBD substeps of ``iterations`` sweeps.
+
+    The sphere ``rotations`` (and ``quaternions``) on entry must be those of ``x`` (the
+    Laplacian goals turn with them); they are updated for the new positions on exit.
 
     Tools and moving pins travel linearly from their start to their end pose over the frame.
     ``force_sum`` / ``torque_sum`` receive the mean reaction on each tool over the substeps.
@@ -1093,8 +1065,7 @@ def advance_frame(
     use_global = np.isfinite(global_compliance)
     gamma = beta * inv_h
     decay = np.exp(-damping_rate * dt)
-    link_denominators(w, link_points, link_compliances, inv_h2, gamma, link_inverse_denominators)
-    sphere_rotations(x, cluster_offsets, cluster_points, cluster_shape, quaternions, rotations, f)
+    link_frame_start(w, link_points, rest_lengths, link_compliances, inv_h2, gamma, link_work)
     for s in range(substeps):
         alpha = (s + 1.0) / substeps
         for t in range(tool_kinds.shape[0]):
@@ -1120,7 +1091,6 @@ def advance_frame(
             if pin_compliances[k] == 0.0:
                 for a in range(3):
                     x[pin_points[k], a] = pin_targets[k, a]
-        lam_links[:] = 0.0
         lam_volumes[:] = 0.0
         lam_laplacian[:, :] = 0.0
         lam_global[:] = 0.0
@@ -1153,10 +1123,7 @@ def advance_frame(
                 x_prev,
                 w,
                 link_points,
-                rest_lengths,
-                link_compliances,
                 link_part_offsets,
-                link_inverse_denominators,
                 cluster_offsets,
                 cluster_points,
                 cluster_shape,
@@ -1176,10 +1143,8 @@ def advance_frame(
                 inv_h2,
                 gamma,
                 iteration == 0,
-                iterations > 1,
                 iteration == 0,
-                link_dirs,
-                lam_links,
+                link_work,
                 lam_volumes,
                 lam_laplacian,
             )

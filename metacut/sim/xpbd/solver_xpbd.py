@@ -59,7 +59,6 @@ class SolverXPBD:
         self._inv_masses = 1.0 / model.point_masses
         self._w = np.empty(points)
         self._x_prev = np.empty((points, 3))
-        self._lam_links = np.empty(model.link_count)
         self._lam_volumes = np.empty(spheres)
         self._lam_laplacian = np.empty((spheres, 3))
         self._lam_global = np.empty(1)
@@ -73,8 +72,7 @@ class SolverXPBD:
         self._global_partial = np.empty(SOLVER_PARTS)
         self._cofactors = np.empty((spheres, 9))
         self._cofactor_norms = np.empty(spheres)
-        self._link_inverse_denominators = np.empty(model.link_count)
-        self._link_dirs = np.empty((model.link_count, 3))
+        self._link_work = np.empty((model.link_count, 8))
         self._rest_spans = _neighbor_spans(model, model.point_rest_positions)
         self._rest_dets = np.empty(spheres)
         self._laplacian_rest = np.empty((spheres, 3))
@@ -119,7 +117,11 @@ class SolverXPBD:
         self._sized = (-1, -1, -1)
 
     def step(self, state_in: BodyState, state_out: BodyState, control: Control, dt: float) -> None:
-        """Advance ``state_in`` by ``dt`` s into ``state_out`` (they may be the same object)."""
+        """Advance ``state_in`` by ``dt`` s into ``state_out`` (they may be the same object).
+
+        ``state_in``'s sphere rotations must be those of its point positions, as every step
+        and :meth:`update_frames` leave them (call it after editing positions by hand).
+        """
         if not (np.isfinite(dt) and dt > 0.0):
             raise SimulationError(f"time step dt must be a finite value > 0 s, got {dt!r}")
         if state_out is not state_in:
@@ -185,7 +187,6 @@ class SolverXPBD:
             state_out.sphere_rotations,
             self._w,
             self._x_prev,
-            self._lam_links,
             self._lam_volumes,
             self._lam_laplacian,
             self._lam_global,
@@ -206,8 +207,7 @@ class SolverXPBD:
             self._global_partial,
             self._cofactors,
             self._cofactor_norms,
-            self._link_inverse_denominators,
-            self._link_dirs,
+            self._link_work,
             state_out.tool_forces,
             state_out.tool_torques,
         )
