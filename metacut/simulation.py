@@ -20,7 +20,7 @@ from metacut.model.control import Control, ToolKind
 from metacut.model.material import Material
 from metacut.model.organ import Organ
 from metacut.model.state import BodyState, rest_state
-from metacut.sim.skinning import eval_skin, vertex_face_csr, vertex_normals
+from metacut.sim.skinning import eval_skin, skin_frame, vertex_face_csr, vertex_normals
 from metacut.sim.xpbd.solver_xpbd import SolverXPBD
 
 #: A point faster than this (m/s) means the state exploded.
@@ -235,6 +235,21 @@ class Simulation:
         )
         self.state: BodyState = rest_state(self.model, self._rest_vertices, normals)
         self._backup: BodyState = rest_state(self.model, self._rest_vertices, normals)
+        # Validates the binding arrays once (per frame they go unchecked to skin_frame).
+        np.take(
+            self.state.point_positions, self.model.sphere_centre_points, axis=0, out=self._centres
+        )
+        eval_skin(
+            self._rest_vertices,
+            self._skin_indices,
+            self._skin_weights,
+            self._rest_centres,
+            self._centres,
+            self.state.sphere_rotations,
+            self._radius_scale,
+            self.state.surface_vertices,
+            sphere_maps_out=self._sphere_maps,
+        )
         self.pins: list[Pin] = []
         self.tools: list[Tool] = []
         self.frame = 0
@@ -405,8 +420,8 @@ class Simulation:
         self._backup.copy_points_from(self.state)
         instruments = time.perf_counter()
         self.solver.step(self.state, self.state, self.control, self.frame_dt)
-        solved = time.perf_counter()
         problem = self._check()
+        solved = time.perf_counter()
         if problem is not None:
             self.state.copy_points_from(self._backup)
             self._skin()
@@ -426,48 +441,41 @@ class Simulation:
 
     def _skin(self) -> None:
         state = self.state
-        np.take(state.point_positions, self.model.sphere_centre_points, axis=0, out=self._centres)
-        np.divide(state.sphere_radii, self.model.sphere_rest_radii, out=self._radius_scale)
-        eval_skin(
+        skin_frame(
             self._rest_vertices,
             self._skin_indices,
             self._skin_weights,
-            self._rest_centres,
-            self._centres,
-            state.sphere_rotations,
-            self._radius_scale,
-            state.surface_vertices,
-            sphere_maps_out=self._sphere_maps,
-        )
-        vertex_normals(
-            state.surface_vertices,
             self._faces,
             self._vertex_face_offsets,
             self._vertex_face_ids,
+            self._rest_centres,
+            self.model.sphere_rest_radii,
+            state.point_positions,
+            self.model.sphere_centre_points,
+            state.sphere_rotations,
+            state.sphere_radii,
+            self._centres,
+            self._radius_scale,
+            self._sphere_maps,
+            self._face_normals,
+            state.surface_vertices,
             state.surface_normals,
-            face_normals_out=self._face_normals,
         )
 
     def _check(self) -> str | None:
         """What went wrong in the new state, or None."""
-        state = self.state
         model = self.model
-        for name, array in (
-            ("position", state.point_positions),
-            ("velocity", state.point_velocities),
-        ):
-            bad = np.flatnonzero(~np.isfinite(array).all(axis=1))
-            if bad.size:
+        bad_position, bad_velocity, fastest, speed_squared = self.solver.scan(self.state)
+        for name, bad in (("position", bad_position), ("velocity", bad_velocity)):
+            if bad >= 0:
                 return (
-                    f"non-finite {name} at material point {bad[0]} (sphere "
-                    f"{model.point_spheres[bad[0]]}); {self._worst_constraint()}"
+                    f"non-finite {name} at material point {bad} (sphere "
+                    f"{model.point_spheres[bad]}); {self._worst_constraint()}"
                 )
-        speed = np.einsum("ij,ij->i", state.point_velocities, state.point_velocities)
-        fastest = int(np.argmax(speed))
-        if speed[fastest] > SPEED_LIMIT**2:
+        if speed_squared > SPEED_LIMIT**2:
             return (
                 f"material point {fastest} (sphere {model.point_spheres[fastest]}) moves at "
-                f"{math.sqrt(speed[fastest]):.3g} m/s > {SPEED_LIMIT} m/s; "
+                f"{math.sqrt(speed_squared):.3g} m/s > {SPEED_LIMIT} m/s; "
                 f"{self._worst_constraint()}"
             )
         return None

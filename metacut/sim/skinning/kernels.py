@@ -152,3 +152,50 @@ def gather_vertex_normals(vertex_face_offsets, vertex_face_ids, face_normals_in,
             normals_out[v, 0] = 0.0
             normals_out[v, 1] = 0.0
             normals_out[v, 2] = 0.0
+
+
+@njit(cache=True)
+def skin_frame(
+    rest_vertices,
+    skin_indices,
+    skin_weights,
+    faces,
+    vertex_face_offsets,
+    vertex_face_ids,
+    rest_centers,
+    rest_radii,
+    point_positions_in,
+    centre_points,
+    rotations_in,
+    radii_in,
+    centers_work,
+    radius_scale_work,
+    maps_work,
+    face_normals_work,
+    vertices_out,
+    normals_out,
+):
+    """One frame of skinning in one call: sphere centres and radius factors from the point
+    state, the displacement maps, the vertices, then the normals (no per-frame dispatch or
+    checks: validate the arrays once through :func:`metacut.sim.skinning.eval_skin` and
+    :func:`metacut.sim.skinning.vertex_normals`).
+
+    Args:
+        rest_vertices, skin_indices, skin_weights: the binding, as for :func:`skin_vertices`.
+        faces, vertex_face_offsets, vertex_face_ids: triangles and their vertex -> face CSR.
+        rest_centers: (S, 3) float64 rest sphere centres, m; rest_radii: (S,) float64, m.
+        point_positions_in: (P, 3) float64 material points, m; centre_points: (S,) int64 the
+            point at each sphere's centre.
+        rotations_in: (S, 3, 3) float64 sphere rotations; radii_in: (S,) float64 radii, m.
+        centers_work (S, 3), radius_scale_work (S,), maps_work (S, 3, 4), face_normals_work
+            (F, 3): float64 scratch.
+        vertices_out, normals_out: (V, 3) float64 (written).
+    """
+    for j in range(centre_points.shape[0]):
+        for a in range(3):
+            centers_work[j, a] = point_positions_in[centre_points[j], a]
+        radius_scale_work[j] = radii_in[j] / rest_radii[j]
+    sphere_displacement_maps(rest_centers, centers_work, rotations_in, radius_scale_work, maps_work)
+    skin_vertices(rest_vertices, skin_indices, skin_weights, maps_work, vertices_out)
+    face_area_normals(faces, vertices_out, face_normals_work)
+    gather_vertex_normals(vertex_face_offsets, vertex_face_ids, face_normals_work, normals_out)

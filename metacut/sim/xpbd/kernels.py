@@ -1265,3 +1265,27 @@ def rest_measures(
             for k in range(start, stop):
                 mean += x[centre_points[neighbor_indices[k]], a]
             laplacian_rest[m, a] = x[centre_points[m], a] - mean * (1.0 / (stop - start))
+
+
+@njit(cache=True)
+def scan_state(x, v):
+    """The guard's look at a state in one pass: the first point with a non-finite position
+    (-1 if none), the first with a non-finite velocity (-1 if none), the fastest point and its
+    squared speed (m^2/s^2)."""
+    bad_position = -1
+    bad_velocity = -1
+    fastest = 0
+    top = 0.0
+    for p in range(x.shape[0]):
+        if bad_position < 0 and not (
+            np.isfinite(x[p, 0]) and np.isfinite(x[p, 1]) and np.isfinite(x[p, 2])
+        ):
+            bad_position = p
+        speed = v[p, 0] * v[p, 0] + v[p, 1] * v[p, 1] + v[p, 2] * v[p, 2]
+        if not np.isfinite(speed):
+            if bad_velocity < 0:
+                bad_velocity = p
+        elif speed > top:
+            top = speed
+            fastest = p
+    return bad_position, bad_velocity, fastest, top

@@ -216,6 +216,14 @@ class SolverXPBD:
         self._update_radii(state_out)
         state_out.time = state_in.time + dt
 
+    def scan(self, state: BodyState) -> tuple[int, int, int, float]:
+        """The guard's look at ``state``: the first material point with a non-finite position
+        and velocity (-1 where none), the fastest point and its squared speed, m^2/s^2."""
+        bad_position, bad_velocity, fastest, speed_squared = kernels.scan_state(
+            state.point_positions, state.point_velocities
+        )
+        return int(bad_position), int(bad_velocity), int(fastest), float(speed_squared)
+
     def update_frames(self, state: BodyState) -> None:
         """Recompute the sphere rotations of ``state`` from its point positions."""
         model = self.model
