@@ -18,6 +18,8 @@ import math
 
 from numba import njit, prange
 
+from metacut.sim.parallel import prange_only
+
 
 @njit(cache=True)
 def sphere_displacement_maps(rest_centers, centers_in, rotations_in, radius_scale_in, maps_out):
@@ -47,7 +49,7 @@ def sphere_displacement_maps(rest_centers, centers_in, rotations_in, radius_scal
             maps_out[j, a, 3] = (centers_in[j, a] - rest_centers[j, a]) - moved
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=prange_only())
 def skin_vertices(rest_vertices, skin_indices, skin_weights, maps_in, vertices_out):
     """``v = v0 + sum_k w_k (A_j v0 + b_j)``, ``j = skin_indices[v, k]``.
 
@@ -92,7 +94,7 @@ def skin_vertices(rest_vertices, skin_indices, skin_weights, maps_in, vertices_o
         vertices_out[v, 2] = z + dz
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=prange_only())
 def face_area_normals(faces, vertices_in, face_normals_out):
     """``(b - a) x (c - a)`` per face ``(a, b, c)``: twice the area times the unit normal.
 
@@ -119,7 +121,7 @@ def face_area_normals(faces, vertices_in, face_normals_out):
         face_normals_out[f, 2] = ux * wy - uy * wx
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=prange_only())
 def gather_vertex_normals(vertex_face_offsets, vertex_face_ids, face_normals_in, normals_out):
     """Unit vertex normals: the normalised sum of the incident faces' area normals.
 

@@ -17,6 +17,7 @@ import numpy as np
 from numba import njit, prange
 
 from metacut.model.body import SOLVER_PARTS
+from metacut.sim.parallel import prange_only
 from metacut.sim.xpbd.constraints import (
     closest_on_segment,
     determinant9,
@@ -49,13 +50,13 @@ def predict(x, v, x_prev, w, gravity, h):
 LINK_REST, LINK_ALPHA, LINK_INVERSE, LINK_NX, LINK_NY, LINK_NZ, LINK_START, LINK_LAMBDA = range(8)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def link_frame_start(w, link_points, rest_lengths, compliances, inv_h2, gamma, link_work):
     """Fill the frame-constant columns of ``link_work``: rest length, ``alpha~`` and the XPBD
     denominator of a unit gradient ``1 / ((1 + gamma)(w_p + w_q) + alpha~)`` (the inverse masses
     and the substep are fixed over a frame); 0 where both ends are held and the link is hard
     (then it is skipped)."""
-    for e in prange(link_points.shape[0]):
+    for e in range(link_points.shape[0]):
         alpha_tilde = compliances[e] * inv_h2
         denominator = (1.0 + gamma) * (w[link_points[e, 0]] + w[link_points[e, 1]]) + alpha_tilde
         link_work[e, LINK_REST] = rest_lengths[e]
@@ -157,7 +158,7 @@ def volume_terms(f00, f01, f02, f10, f11, f12, f20, f21, f22):
     return det, c00, c01, c02, c10, c11, c12, c20, c21, c22
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=prange_only())
 def substep_start(
     x_start,
     w,
@@ -384,7 +385,7 @@ def solve_cluster_volumes(
             x[p, 2] += s * (c20 * d0 + c21 * d1 + c22 * d2)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=prange_only())
 def solve_global_volume(
     x,
     w,
@@ -426,7 +427,7 @@ def solve_global_volume(
             x[p, a] += w[p] * gradient[p, a] * dl
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=prange_only())
 def sphere_rotations(x, cluster_offsets, cluster_points, cluster_shape, quaternions, rotations, f):
     """Rotation of each sphere's cluster: polar part of its deformation gradient (warm start).
 
@@ -550,7 +551,7 @@ def _move_spun(x, x_start, q, mx, my, mz, ox, oy, oz, gx, gy, gz):
     x[q, 2] += mz - (ox * ry - oy * rx)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=prange_only())
 def sweep(
     x,
     x_start,
