@@ -31,7 +31,7 @@ def test_read_out_shapes_units_and_stage_timers(organ):
     assert sim.model.total_mass == pytest.approx(organ.sphere_masses.sum(), rel=1e-12)
 
 
-def test_pins_by_box_or_by_spheres(organ):
+def test_pins_by_box_spheres_or_points(organ):
     sim = mc.Simulation(organ)
     pin = sim.pin(spheres=[0, 3])
     assert set(sim.model.point_spheres[pin.points]) == {0, 3}
@@ -45,6 +45,10 @@ def test_pins_by_box_or_by_spheres(organ):
     pin.move_by([0.0, 0.01, 0.0])
     sim.step()
     assert np.allclose(sim.point_positions()[pin.points], rest[pin.points] + [0.0, 0.01, 0.0])
+    chosen = sim.pin(points=[7, 2, 7])
+    assert chosen.points.tolist() == [2, 7]
+    sim.step()
+    assert np.array_equal(sim.point_positions()[[2, 7]], rest[[2, 7]])
 
 
 @pytest.mark.parametrize(
@@ -53,6 +57,8 @@ def test_pins_by_box_or_by_spheres(organ):
         (lambda s: s.pin(region=mc.Box([5, 5, 5], [6, 6, 6])), r"holds no material point"),
         (lambda s: s.pin(), r"exactly one of region"),
         (lambda s: s.pin(spheres=[10_000]), r"pin spheres must be indices in \[0, 60\)"),
+        (lambda s: s.pin(points=[-1]), r"pin points must be material point indices in \[0, 300\)"),
+        (lambda s: s.pin(spheres=[0], points=[0]), r"exactly one of region"),
         (lambda s: s.add_grasper(jaw_radius=-1.0), r"jaw_radius must be a finite value > 0 m"),
         (lambda s: s.add_probe(radius=float("nan")), r"probe radius must be a finite value > 0"),
         (lambda s: s.set_table(float("inf")), r"table height must be a finite number"),
