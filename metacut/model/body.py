@@ -14,6 +14,7 @@ stiffness ``lambda - mu`` brings the Poisson ratio to the one asked for.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -166,7 +167,9 @@ def build_body(
     point_spheres[sphere_points] = np.arange(len(radii))[:, None]
     point_parts = sphere_parts[point_spheres]
 
-    link_points, link_part_offsets = _link_points(organ.link_pairs, sphere_points, point_parts)
+    link_points, link_part_offsets = _link_points(
+        organ.link_pairs, sphere_points, point_parts, positions
+    )
     span = positions[link_points[:, 0]] - positions[link_points[:, 1]]
     # The kernel's own arithmetic (left to right), so the rest state is an exact equilibrium.
     rest_lengths = np.sqrt(
@@ -275,19 +278,21 @@ def _extent_points(
 
 
 def _link_points(
-    sphere_links: np.ndarray, sphere_points: np.ndarray, point_parts: np.ndarray
+    sphere_links: np.ndarray,
+    sphere_points: np.ndarray,
+    point_parts: np.ndarray,
+    positions: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(L, 2) point pairs grouped by solver part, and the (SOLVER_PARTS + 2,) group bounds.
 
     Within a sphere every pair of its five points is linked (the sphere keeps its shape).
     Between linked spheres i and j: centre to centre, extent point k to extent point k (their
-    tetrahedra are translated copies, so these carry bending in every direction), and the
-    centre of i to the four extent points of j (diagonals). The matched links are parallel and
-    resist only axial stretch and bending; the four diagonals take the two transverse shears
-    and the torsion about the link. With two diagonals one of those is free per pair: the
-    network creeps (measured), so all four are kept. Links inside part 0, inside part 1 and
-    between them come in that order, each group in colour order, so that a Gauss-Seidel sweep
-    runs links of one colour without waiting on each other.
+    tetrahedra are translated copies, so these carry bending in every direction), and four
+    diagonals from a centre to the other sphere's extent points (:func:`_diagonals`). The
+    matched links are parallel and resist only axial stretch and bending; the diagonals take
+    the two transverse shears and the torsion about the link. Links inside part 0, inside part 1
+    and between them come in that order, each group in colour order, so that a Gauss-Seidel
+    sweep runs links of one colour without waiting on each other.
     """
     own = np.triu_indices(POINTS_PER_SPHERE, k=1)
     intra = np.stack([sphere_points[:, own[0]], sphere_points[:, own[1]]], axis=2).reshape(-1, 2)
@@ -298,7 +303,7 @@ def _link_points(
     between = [
         np.concatenate([ci, cj], axis=1),
         np.stack([ei, ej], axis=2).reshape(-1, 2),
-        np.stack([np.broadcast_to(ci, ej.shape), ej], axis=2).reshape(-1, 2),
+        _diagonals(ci[:, 0], cj[:, 0], ei, ej, positions),
     ]
     links = np.concatenate([intra, *between]).astype(np.int64)
     part_p, part_q = point_parts[links[:, 0]], point_parts[links[:, 1]]
@@ -310,6 +315,55 @@ def _link_points(
         ordered.append(members[np.argsort(colours, kind="stable")])
     bounds = np.concatenate([[0], np.cumsum([len(m) for m in ordered])]).astype(np.int64)
     return np.ascontiguousarray(np.concatenate(ordered)), bounds
+
+
+def _diagonals(
+    ci: np.ndarray, cj: np.ndarray, ei: np.ndarray, ej: np.ndarray, positions: np.ndarray
+) -> np.ndarray:
+    """(4 P, 2) diagonal links of P linked sphere pairs: per pair, the four of the eight
+    candidates (centre i to extent points of j, centre j to extent points of i) that leave the
+    pair stiffest against its weakest relative rigid motion.
+
+    For sphere j moving rigidly against sphere i (translation t, rotation w about c_j, scaled
+    by the pair's mean extent so both are lengths), link e of length l stretches by
+    ``g_e . (t, w)``; with stiffness ~ 1/l^2 the pair's 6x6 stiffness is ``sum g_e g_e^T / l^2``
+    over its centre and matched links plus the chosen diagonals, and the choice maximises its
+    smallest eigenvalue. Always taking the four from centre i (the first version) left some
+    pairs nearly free to shear: the default organ with 150 spheres sagged 1.22x the finite-
+    element solution at its points, against 1.03x with this choice (docs/deformation.md).
+    """
+    pairs = len(ci)
+    start = np.concatenate([np.repeat(ci[:, None], 4, axis=1), ei], axis=1)
+    end = np.concatenate([ej, np.repeat(cj[:, None], 4, axis=1)], axis=1)
+    centre_j = positions[cj]
+    scale = 0.5 * (
+        np.linalg.norm(positions[ei[:, 0]] - positions[ci], axis=1)
+        + np.linalg.norm(positions[ej[:, 0]] - centre_j, axis=1)
+    )
+
+    def gradients(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        span = positions[b] - positions[a]
+        length = np.maximum(np.linalg.norm(span, axis=-1), 1e-12)
+        direction = span / length[..., None]
+        arm = (positions[b] - centre_j[:, None, :]) / scale[:, None, None]
+        return np.concatenate([direction, np.cross(arm, direction)], axis=-1) / length[..., None]
+
+    base = gradients(
+        np.concatenate([ci[:, None], ei], axis=1), np.concatenate([cj[:, None], ej], axis=1)
+    )
+    candidates = gradients(start, end)
+    base_stiffness = np.einsum("pli,plj->pij", base, base)
+    best = np.full(pairs, -np.inf)
+    choice = np.zeros((pairs, 4), dtype=np.int64)
+    for combo in itertools.combinations(range(8), 4):
+        chosen = candidates[:, combo]
+        weakest = np.linalg.eigvalsh(base_stiffness + np.einsum("pli,plj->pij", chosen, chosen))
+        better = weakest[:, 0] > best
+        best[better] = weakest[better, 0]
+        choice[better] = combo
+    return np.stack(
+        [np.take_along_axis(start, choice, 1), np.take_along_axis(end, choice, 1)], axis=2
+    ).reshape(-1, 2)
 
 
 def _edge_colours(links: np.ndarray, point_count: int) -> np.ndarray:

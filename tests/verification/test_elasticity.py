@@ -30,13 +30,13 @@ def _cantilever_ratio(width: float, spheres: int) -> float:
 
 
 def test_cantilever_beam_deflects_as_euler_bernoulli_predicts():
-    # Square 1 m x 10 cm beam, sag/L = 5 %: measured 0.85 (docs/deformation.md).
+    # Square 1 m x 10 cm beam, sag/L = 5 %: measured 0.76 (docs/deformation.md).
     assert _cantilever_ratio(THICKNESS, 200) == pytest.approx(1.0, abs=0.3)
 
 
 def test_thin_plate_deflects_as_euler_bernoulli_predicts():
     # Width 5 x thickness: the medial spheres form one layer (a centre-only model has no
-    # bending stiffness across it). Measured 1.14.
+    # bending stiffness across it). Measured 1.00.
     assert _cantilever_ratio(5.0 * THICKNESS, 300) == pytest.approx(1.0, abs=0.3)
 
 
@@ -63,7 +63,7 @@ def test_poisson_ratio_comes_from_the_volume_term():
     with_volume = _lateral_contraction(True)
     links_only = _lateral_contraction(False)
     # Links alone give a Cauchy-like network (nu near 1/4 if isotropic and affine; this one
-    # relaxes to 0.14); the volume term raises it (to 0.28; 0.45 asked: a known gap, see
+    # relaxes to 0.16); the volume term raises it (to 0.27; 0.45 asked: a known gap, see
     # docs/deformation.md).
     assert 0.1 < links_only < 0.3
     assert with_volume > links_only + 0.03

@@ -16,8 +16,8 @@ TISSUE = mc.Material(youngs_modulus=5e3, poisson_ratio=0.45, density=1060.0, dam
 
 
 def test_sofa_liver_sag_matches_finite_elements(shared_data):
-    """Measured: relative L2 0.234 (equilibrium) and 0.228 (XPBD, 4 x 2), magnitude 0.90 and
-    1.06 of the FE's; ``python bench/fe_compare.py`` prints them."""
+    """Measured: relative L2 0.221 (equilibrium) and 0.217 (XPBD, 4 x 2), magnitude 0.89 and
+    1.07 of the FE's; ``python bench/fe_compare.py`` prints them."""
     organ = mc.build_organ(
         shared_data / "sofa" / "liver-smoothUV.obj", scale=0.03, spheres=500, seed=1, quiet=True
     )
@@ -31,7 +31,7 @@ def test_sofa_liver_sag_matches_finite_elements(shared_data):
 @pytest.mark.xfail(
     strict=True,
     reason="known gap (issue 3): on the default organ the calibration fitted to beams does not "
-    "carry over; 500 spheres read 2.2x too soft at the material points (0.87 relative L2)",
+    "carry over; with 500 spheres the surface misses the FE sag by 0.57 relative L2 (XPBD 0.98)",
 )
 def test_default_organ_sag_matches_finite_elements():
     organ = mc.default_organ(spheres=500)
