@@ -20,7 +20,13 @@ from metacut.model.control import Control, ToolKind
 from metacut.model.material import Material
 from metacut.model.organ import Organ
 from metacut.model.state import BodyState, rest_state
-from metacut.sim.skinning import eval_skin, skin_frame, vertex_face_csr, vertex_normals
+from metacut.sim.skinning import (
+    eval_skin,
+    locality_order,
+    skin_frame,
+    vertex_face_csr,
+    vertex_normals,
+)
 from metacut.sim.xpbd.solver_xpbd import SolverXPBD
 
 #: A point faster than this (m/s) means the state exploded.
@@ -214,9 +220,6 @@ class Simulation:
         self.control = Control(gravity=_vector("gravity", gravity))
         surface = organ.surface
         self._faces = np.ascontiguousarray(surface.faces, dtype=np.int64)
-        self._vertex_face_offsets, self._vertex_face_ids = vertex_face_csr(
-            self._faces, surface.vertex_count
-        )
         self._rest_vertices = np.ascontiguousarray(surface.vertices, dtype=np.float64)
         self._skin_indices = np.ascontiguousarray(organ.skin_sphere_indices, dtype=np.int64)
         self._skin_weights = np.ascontiguousarray(organ.skin_weights, dtype=np.float64)
@@ -229,8 +232,7 @@ class Simulation:
         vertex_normals(
             self._rest_vertices,
             self._faces,
-            self._vertex_face_offsets,
-            self._vertex_face_ids,
+            *vertex_face_csr(self._faces, surface.vertex_count),
             normals,
         )
         self.state: BodyState = rest_state(self.model, self._rest_vertices, normals)
@@ -250,10 +252,25 @@ class Simulation:
             self.state.surface_vertices,
             sphere_maps_out=self._sphere_maps,
         )
+        self._bind_in_locality_order()
         self.pins: list[Pin] = []
         self.tools: list[Tool] = []
         self.frame = 0
         self.timers: dict[str, float] = {"instruments": 0.0, "solver": 0.0, "skinning": 0.0}
+
+    def _bind_in_locality_order(self) -> None:
+        """The per-frame skin binding, stored in Morton order of the rest vertices (results
+        come out in the surface's own vertex order through ``_vertex_slots``)."""
+        slots = locality_order(self._rest_vertices)
+        rank = np.empty_like(slots)
+        rank[slots] = np.arange(len(slots))
+        self._vertex_slots = slots
+        self._bound_rest = np.ascontiguousarray(self._rest_vertices[slots])
+        self._bound_indices = np.ascontiguousarray(self._skin_indices[slots])
+        self._bound_weights = np.ascontiguousarray(self._skin_weights[slots])
+        faces = self._faces[np.argsort(rank[self._faces].min(axis=1), kind="stable")]
+        self._bound_faces = np.ascontiguousarray(faces)
+        self._bound_face_offsets, self._bound_face_ids = vertex_face_csr(rank[faces], len(slots))
 
     # -- set-up ---------------------------------------------------------------------------
 
@@ -442,18 +459,19 @@ class Simulation:
     def _skin(self) -> None:
         state = self.state
         skin_frame(
-            self._rest_vertices,
-            self._skin_indices,
-            self._skin_weights,
-            self._faces,
-            self._vertex_face_offsets,
-            self._vertex_face_ids,
+            self._bound_rest,
+            self._bound_indices,
+            self._bound_weights,
+            self._bound_faces,
+            self._bound_face_offsets,
+            self._bound_face_ids,
             self._rest_centres,
             self.model.sphere_rest_radii,
             state.point_positions,
             self.model.sphere_centre_points,
             state.sphere_rotations,
             state.sphere_radii,
+            self._vertex_slots,
             self._centres,
             self._radius_scale,
             self._sphere_maps,

@@ -15,7 +15,13 @@ import pytest
 import trimesh
 
 from metacut.geometry.skin_binding import blend_skin
-from metacut.sim.skinning import eval_skin, kernels, vertex_face_csr, vertex_normals
+from metacut.sim.skinning import (
+    eval_skin,
+    kernels,
+    locality_order,
+    vertex_face_csr,
+    vertex_normals,
+)
 
 EPS = np.finfo(np.float64).eps
 
@@ -278,9 +284,13 @@ def test_kernels_python_source_matches_the_compiled_kernels():
     python_source(kernels.sphere_displacement_maps)(c0, centers, rotations, scale, maps_py)
     np.testing.assert_allclose(maps_py, maps_jit, rtol=0, atol=1e-15)
     out_jit, out_py = np.empty_like(v0), np.empty_like(v0)
-    kernels.skin_vertices(v0, idx, w, maps_jit, out_jit)
-    python_source(kernels.skin_vertices)(v0, idx, w, maps_jit, out_py)
+    slots = rng.permutation(len(v0)).astype(np.int64)
+    kernels.skin_vertices(v0, idx, w, maps_jit, slots, out_jit)
+    python_source(kernels.skin_vertices)(v0, idx, w, maps_jit, slots, out_py)
     np.testing.assert_allclose(out_py, out_jit, rtol=0, atol=1e-15)
+    in_order = np.empty_like(v0)
+    kernels.skin_vertices(v0, idx, w, maps_jit, np.arange(len(v0)), in_order)
+    np.testing.assert_array_equal(out_jit[slots], in_order)
 
     vertices, faces = closed_mesh()
     offsets, face_ids = vertex_face_csr(faces, len(vertices))
@@ -289,9 +299,13 @@ def test_kernels_python_source_matches_the_compiled_kernels():
     python_source(kernels.face_area_normals)(faces, vertices, fn_py)
     np.testing.assert_allclose(fn_py, fn_jit, rtol=0, atol=1e-18)
     n_jit, n_py = np.empty_like(vertices), np.empty_like(vertices)
-    kernels.gather_vertex_normals(offsets, face_ids, fn_jit, n_jit)
-    python_source(kernels.gather_vertex_normals)(offsets, face_ids, fn_jit, n_py)
+    slots = rng.permutation(len(vertices)).astype(np.int64)
+    kernels.gather_vertex_normals(offsets, face_ids, fn_jit, slots, n_jit)
+    python_source(kernels.gather_vertex_normals)(offsets, face_ids, fn_jit, slots, n_py)
     np.testing.assert_allclose(n_py, n_jit, rtol=0, atol=1e-15)
+    in_order = np.empty_like(vertices)
+    kernels.gather_vertex_normals(offsets, face_ids, fn_jit, np.arange(len(vertices)), in_order)
+    np.testing.assert_array_equal(n_jit[slots], in_order)
 
 
 # --- boundary checks --------------------------------------------------------------------------
@@ -360,3 +374,14 @@ def test_vertex_normals_and_csr_refuse_bad_input():
         vertex_face_csr(faces, 10)
     with pytest.raises(ValueError, match=r"faces must be an \(F, 3\) integer array"):
         vertex_face_csr(faces.astype(np.float64), len(vertices))
+
+
+def test_locality_order_is_a_permutation_that_keeps_neighbours_close():
+    rng = np.random.default_rng(3)
+    points = rng.uniform(-0.1, 0.1, (2000, 3))
+    order = locality_order(points)
+    assert sorted(order.tolist()) == list(range(len(points)))
+    # Consecutive vertices in Morton order are far closer than in the input order.
+    step = np.linalg.norm(np.diff(points[order], axis=0), axis=1).mean()
+    assert step < 0.3 * np.linalg.norm(np.diff(points, axis=0), axis=1).mean()
+    assert locality_order(np.zeros((0, 3))).shape == (0,)

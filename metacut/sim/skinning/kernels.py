@@ -50,14 +50,17 @@ def sphere_displacement_maps(rest_centers, centers_in, rotations_in, radius_scal
 
 
 @njit(cache=True, parallel=prange_only())
-def skin_vertices(rest_vertices, skin_indices, skin_weights, maps_in, vertices_out):
-    """``v = v0 + sum_k w_k (A_j v0 + b_j)``, ``j = skin_indices[v, k]``.
+def skin_vertices(rest_vertices, skin_indices, skin_weights, maps_in, vertex_slots, vertices_out):
+    """``v = v0 + sum_k w_k (A_j v0 + b_j)``, ``j = skin_indices[v, k]``, written to row
+    ``vertex_slots[v]`` of ``vertices_out`` (the binding may be stored in another vertex order,
+    e.g. a space-filling one that keeps each thread's vertices and faces together).
 
     Args:
         rest_vertices: (V, 3) float64 rest surface vertices, m.
         skin_indices: (V, K) int64 spheres each vertex follows.
         skin_weights: (V, K) float64, rows sum to 1 (padding slots have weight 0).
         maps_in: (S, 3, 4) float64 displacement maps from :func:`sphere_displacement_maps`.
+        vertex_slots: (V,) int64 output row of each binding row (a permutation).
         vertices_out: (V, 3) float64 skinned vertices, m (written).
     """
     vertex_count, slot_count = skin_indices.shape
@@ -89,9 +92,10 @@ def skin_vertices(rest_vertices, skin_indices, skin_weights, maps_in, vertices_o
                 + maps_in[j, 2, 2] * z
                 + maps_in[j, 2, 3]
             )
-        vertices_out[v, 0] = x + dx
-        vertices_out[v, 1] = y + dy
-        vertices_out[v, 2] = z + dz
+        slot = vertex_slots[v]
+        vertices_out[slot, 0] = x + dx
+        vertices_out[slot, 1] = y + dy
+        vertices_out[slot, 2] = z + dz
 
 
 @njit(cache=True, parallel=prange_only())
@@ -122,8 +126,11 @@ def face_area_normals(faces, vertices_in, face_normals_out):
 
 
 @njit(cache=True, parallel=prange_only())
-def gather_vertex_normals(vertex_face_offsets, vertex_face_ids, face_normals_in, normals_out):
-    """Unit vertex normals: the normalised sum of the incident faces' area normals.
+def gather_vertex_normals(
+    vertex_face_offsets, vertex_face_ids, face_normals_in, vertex_slots, normals_out
+):
+    """Unit vertex normals: the normalised sum of the incident faces' area normals; CSR row v
+    is written to row ``vertex_slots[v]`` of ``normals_out``.
 
     Gathering over the vertex -> face CSR (instead of scattering from faces) makes every vertex
     independent (the loop is a ``prange`` without races or thread-dependent results) and
@@ -133,6 +140,7 @@ def gather_vertex_normals(vertex_face_offsets, vertex_face_ids, face_normals_in,
         vertex_face_offsets: (V + 1,) int64 CSR offsets into ``vertex_face_ids``.
         vertex_face_ids: (3 F,) int64 faces around each vertex, ascending.
         face_normals_in: (F, 3) float64 area normals from :func:`face_area_normals`, m^2.
+        vertex_slots: (V,) int64 output row of each CSR row (a permutation).
         normals_out: (V, 3) float64 unit normals (written).
     """
     for v in prange(vertex_face_offsets.shape[0] - 1):
@@ -144,16 +152,17 @@ def gather_vertex_normals(vertex_face_offsets, vertex_face_ids, face_normals_in,
             nx += face_normals_in[f, 0]
             ny += face_normals_in[f, 1]
             nz += face_normals_in[f, 2]
+        slot = vertex_slots[v]
         length_squared = nx * nx + ny * ny + nz * nz
         if length_squared > 0.0:
             inverse = 1.0 / math.sqrt(length_squared)  # one division instead of three (-8 %)
-            normals_out[v, 0] = nx * inverse
-            normals_out[v, 1] = ny * inverse
-            normals_out[v, 2] = nz * inverse
+            normals_out[slot, 0] = nx * inverse
+            normals_out[slot, 1] = ny * inverse
+            normals_out[slot, 2] = nz * inverse
         else:
-            normals_out[v, 0] = 0.0
-            normals_out[v, 1] = 0.0
-            normals_out[v, 2] = 0.0
+            normals_out[slot, 0] = 0.0
+            normals_out[slot, 1] = 0.0
+            normals_out[slot, 2] = 0.0
 
 
 @njit(cache=True)
@@ -170,6 +179,7 @@ def skin_frame(
     centre_points,
     rotations_in,
     radii_in,
+    vertex_slots,
     centers_work,
     radius_scale_work,
     maps_work,
@@ -189,6 +199,7 @@ def skin_frame(
         point_positions_in: (P, 3) float64 material points, m; centre_points: (S,) int64 the
             point at each sphere's centre.
         rotations_in: (S, 3, 3) float64 sphere rotations; radii_in: (S,) float64 radii, m.
+        vertex_slots: (V,) int64 output row of each binding row and CSR row.
         centers_work (S, 3), radius_scale_work (S,), maps_work (S, 3, 4), face_normals_work
             (F, 3): float64 scratch.
         vertices_out, normals_out: (V, 3) float64 (written).
@@ -198,6 +209,8 @@ def skin_frame(
             centers_work[j, a] = point_positions_in[centre_points[j], a]
         radius_scale_work[j] = radii_in[j] / rest_radii[j]
     sphere_displacement_maps(rest_centers, centers_work, rotations_in, radius_scale_work, maps_work)
-    skin_vertices(rest_vertices, skin_indices, skin_weights, maps_work, vertices_out)
+    skin_vertices(rest_vertices, skin_indices, skin_weights, maps_work, vertex_slots, vertices_out)
     face_area_normals(faces, vertices_out, face_normals_work)
-    gather_vertex_normals(vertex_face_offsets, vertex_face_ids, face_normals_work, normals_out)
+    gather_vertex_normals(
+        vertex_face_offsets, vertex_face_ids, face_normals_work, vertex_slots, normals_out
+    )
