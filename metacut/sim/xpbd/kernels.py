@@ -50,13 +50,13 @@ def predict(x, v, x_prev, w, gravity, h):
 LINK_REST, LINK_ALPHA, LINK_INVERSE, LINK_NX, LINK_NY, LINK_NZ, LINK_START, LINK_LAMBDA = range(8)
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=prange_only())
 def link_frame_start(w, link_points, rest_lengths, compliances, inv_h2, gamma, link_work):
     """Fill the frame-constant columns of ``link_work``: rest length, ``alpha~`` and the XPBD
     denominator of a unit gradient ``1 / ((1 + gamma)(w_p + w_q) + alpha~)`` (the inverse masses
     and the substep are fixed over a frame); 0 where both ends are held and the link is hard
     (then it is skipped)."""
-    for e in range(link_points.shape[0]):
+    for e in prange(link_points.shape[0]):
         alpha_tilde = compliances[e] * inv_h2
         denominator = (1.0 + gamma) * (w[link_points[e, 0]] + w[link_points[e, 1]]) + alpha_tilde
         link_work[e, LINK_REST] = rest_lengths[e]
@@ -583,7 +583,9 @@ def sweep(
     lam_laplacian,
 ):
     """One Gauss-Seidel sweep of links, cluster volumes and (when ``laplacian``) Laplacian
-    coordinates: the parts side by side, then the constraints between them."""
+    coordinates: the parts side by side, then the constraints between them. The group index
+    goes over as int64 both times, so ``_sweep_group`` compiles once (not also for the loop's
+    uint64 and the literal 2: 1.4 s of cold compile)."""
     for group in prange(SOLVER_PARTS):
         _sweep_group(
             x,
@@ -614,7 +616,7 @@ def sweep(
             link_work,
             lam_volumes,
             lam_laplacian,
-            group,
+            np.int64(group),
         )
     _sweep_group(
         x,
@@ -645,7 +647,7 @@ def sweep(
         link_work,
         lam_volumes,
         lam_laplacian,
-        SOLVER_PARTS,
+        np.int64(SOLVER_PARTS),
     )
 
 
