@@ -1066,6 +1066,10 @@ def advance_frame(
     force_sum[:, :] = 0.0
     torque_sum[:, :] = 0.0
     use_global = np.isfinite(global_compliance)
+    # Contacts need the table or a probe; graspers only hold points.
+    contacts = table_on
+    for t in range(tool_kinds.shape[0]):
+        contacts = contacts or tool_kinds[t] == PROBE
     gamma = beta * inv_h
     decay = np.exp(-damping_rate * dt)
     link_frame_start(w, link_points, rest_lengths, link_compliances, inv_h2, gamma, link_work)
@@ -1176,36 +1180,38 @@ def advance_frame(
                     inv_h2,
                     global_partial,
                 )
-            solve_contacts(
+            if contacts:
+                solve_contacts(
+                    x,
+                    w,
+                    point_radii,
+                    table_on,
+                    table_height,
+                    tool_kinds,
+                    tool_tips,
+                    tool_axes,
+                    tool_radii,
+                    tool_lengths,
+                    contact_tools,
+                    contact_normals,
+                    contact_depths,
+                )
+        if contacts:
+            apply_friction(
                 x,
-                w,
-                point_radii,
-                table_on,
-                table_height,
-                tool_kinds,
-                tool_tips,
-                tool_axes,
-                tool_radii,
-                tool_lengths,
+                x_prev,
+                masses,
                 contact_tools,
                 contact_normals,
                 contact_depths,
+                tool_moves,
+                tool_friction,
+                table_friction,
+                inv_h2,
+                tool_tips,
+                force_sum,
+                torque_sum,
             )
-        apply_friction(
-            x,
-            x_prev,
-            masses,
-            contact_tools,
-            contact_normals,
-            contact_depths,
-            tool_moves,
-            tool_friction,
-            table_friction,
-            inv_h2,
-            tool_tips,
-            force_sum,
-            torque_sum,
-        )
         attachment_reaction(
             x, grasp_points, grasp_tools, lam_grasps, inv_h2, tool_tips, force_sum, torque_sum
         )
