@@ -428,20 +428,45 @@ def solve_global_volume(
 
 
 @njit(cache=True, parallel=prange_only())
-def sphere_rotations(x, cluster_offsets, cluster_points, cluster_shape, quaternions, rotations, f):
-    """Rotation of each sphere's cluster: polar part of its deformation gradient (warm start).
+def sphere_frames(
+    x,
+    cluster_offsets,
+    cluster_points,
+    cluster_shape,
+    centre_points,
+    neighbor_offsets,
+    neighbor_indices,
+    rest_radii,
+    rest_spans,
+    bulge,
+    quaternions,
+    rotations,
+    radii,
+    f,
+):
+    """Each sphere's rotation (polar part of its cluster's deformation gradient, warm-started)
+    and, when ``bulge``, its radius by Pan's local volume rule (eq. 12): ``r = r0 (d / d')^(1/2)``
+    with ``d = sum_j |c_j - c_s|`` over its neighbours at rest and now, so compressed
+    neighbourhoods bulge and stretched ones thin.
 
-    Halves of the clusters run side by side; ``f`` is a (SOLVER_PARTS, 3, 3) work array.
+    Halves of the spheres run side by side; ``f`` is a (SOLVER_PARTS, 3, 3) work array.
     """
     count = cluster_offsets.shape[0] - 1
     for part in prange(SOLVER_PARTS):
-        _sphere_rotations(
+        _sphere_frames(
             x,
             cluster_offsets,
             cluster_points,
             cluster_shape,
+            centre_points,
+            neighbor_offsets,
+            neighbor_indices,
+            rest_radii,
+            rest_spans,
+            bulge,
             quaternions,
             rotations,
+            radii,
             f[part],
             part * count // SOLVER_PARTS,
             (part + 1) * count // SOLVER_PARTS,
@@ -449,8 +474,23 @@ def sphere_rotations(x, cluster_offsets, cluster_points, cluster_shape, quaterni
 
 
 @njit(cache=True)
-def _sphere_rotations(
-    x, cluster_offsets, cluster_points, cluster_shape, quaternions, rotations, f, first, last
+def _sphere_frames(
+    x,
+    cluster_offsets,
+    cluster_points,
+    cluster_shape,
+    centre_points,
+    neighbor_offsets,
+    neighbor_indices,
+    rest_radii,
+    rest_spans,
+    bulge,
+    quaternions,
+    rotations,
+    radii,
+    f,
+    first,
+    last,
 ):
     for i in range(first, last):
         f00, f01, f02, f10, f11, f12, f20, f21, f22 = cluster_gradient(
@@ -460,6 +500,18 @@ def _sphere_rotations(
         f[1, 0], f[1, 1], f[1, 2] = f10, f11, f12
         f[2, 0], f[2, 1], f[2, 2] = f20, f21, f22
         extract_rotation(f, quaternions[i], rotations[i], 20)
+        if not bulge:
+            continue
+        radii[i] = rest_radii[i]
+        ps = centre_points[i]
+        span = 0.0
+        for k in range(neighbor_offsets[i], neighbor_offsets[i + 1]):
+            q = centre_points[neighbor_indices[k]]
+            span += np.sqrt(
+                (x[q, 0] - x[ps, 0]) ** 2 + (x[q, 1] - x[ps, 1]) ** 2 + (x[q, 2] - x[ps, 2]) ** 2
+            )
+        if span > 0.0 and rest_spans[i] > 0.0:
+            radii[i] = rest_radii[i] * np.sqrt(rest_spans[i] / span)
 
 
 @njit(cache=True)
@@ -991,6 +1043,9 @@ def advance_frame(
     neighbor_indices,
     laplacian_rest,
     laplacian_compliances,
+    rest_radii,
+    rest_spans,
+    bulge,
     gravity,
     pin_points,
     pin_start,
@@ -1021,6 +1076,7 @@ def advance_frame(
     v,
     quaternions,
     rotations,
+    radii,
     w,
     x_prev,
     lam_volumes,
@@ -1218,30 +1274,26 @@ def advance_frame(
         update_velocities(x, x_prev, v, inv_h)
     if damping_rate > 0.0:
         damp_deformation(x, v, masses, w, point_shells, shell_count, decay, shell_sums)
-    sphere_rotations(x, cluster_offsets, cluster_points, cluster_shape, quaternions, rotations, f)
+    sphere_frames(
+        x,
+        cluster_offsets,
+        cluster_points,
+        cluster_shape,
+        centre_points,
+        neighbor_offsets,
+        neighbor_indices,
+        rest_radii,
+        rest_spans,
+        bulge,
+        quaternions,
+        rotations,
+        radii,
+        f,
+    )
     for t in range(force_sum.shape[0]):
         for a in range(3):
             force_sum[t, a] /= substeps
             torque_sum[t, a] /= substeps
-
-
-@njit(cache=True)
-def local_volume_radii(
-    x, centre_points, neighbor_offsets, neighbor_indices, rest_radii, rest_spans, radii
-):
-    """Pan eq. 12 at every sphere: ``r = r0 (d / d')^(1/2)`` with ``d = sum_j |c_j - c_s|`` over
-    its neighbours at rest and now; compressed neighbourhoods bulge, stretched ones thin."""
-    for s in range(radii.shape[0]):
-        radii[s] = rest_radii[s]
-        ps = centre_points[s]
-        span = 0.0
-        for k in range(neighbor_offsets[s], neighbor_offsets[s + 1]):
-            q = centre_points[neighbor_indices[k]]
-            span += np.sqrt(
-                (x[q, 0] - x[ps, 0]) ** 2 + (x[q, 1] - x[ps, 1]) ** 2 + (x[q, 2] - x[ps, 2]) ** 2
-            )
-        if span > 0.0 and rest_spans[s] > 0.0:
-            radii[s] = rest_radii[s] * np.sqrt(rest_spans[s] / span)
 
 
 @njit(cache=True)

@@ -74,6 +74,8 @@ class SolverXPBD:
         self._cofactor_norms = np.empty(spheres)
         self._link_work = np.empty((model.link_count, 8))
         self._rest_spans = _neighbor_spans(model, model.point_rest_positions)
+        #: Pan's radius rule runs with volume preservation only.
+        self._bulge = bool(np.isfinite(model.volume_compliances).any())
         self._rest_dets = np.empty(spheres)
         self._laplacian_rest = np.empty((spheres, 3))
         kernels.rest_measures(
@@ -155,6 +157,9 @@ class SolverXPBD:
             model.sphere_neighbor_indices,
             self._laplacian_rest,
             model.laplacian_compliances,
+            model.sphere_rest_radii,
+            self._rest_spans,
+            self._bulge,
             np.asarray(control.gravity, dtype=np.float64),
             control.pin_points,
             self._pin_start,
@@ -185,6 +190,7 @@ class SolverXPBD:
             state_out.point_velocities,
             state_out.sphere_quaternions,
             state_out.sphere_rotations,
+            state_out.sphere_radii,
             self._w,
             self._x_prev,
             self._lam_volumes,
@@ -213,7 +219,6 @@ class SolverXPBD:
         )
         np.copyto(self._tool_start, control.tool_positions)
         np.copyto(self._pin_start, control.pin_targets)
-        self._update_radii(state_out)
         state_out.time = state_in.time + dt
 
     def scan(self, state: BodyState) -> tuple[int, int, int, float]:
@@ -225,31 +230,24 @@ class SolverXPBD:
         return int(bad_position), int(bad_velocity), int(fastest), float(speed_squared)
 
     def update_frames(self, state: BodyState) -> None:
-        """Recompute the sphere rotations of ``state`` from its point positions."""
+        """Recompute the sphere rotations (and, with volume preservation, Pan's radii) of
+        ``state`` from its point positions."""
         model = self.model
-        kernels.sphere_rotations(
+        kernels.sphere_frames(
             state.point_positions,
             model.cluster_offsets,
             model.cluster_points,
             model.cluster_shape,
-            state.sphere_quaternions,
-            state.sphere_rotations,
-            self._f,
-        )
-
-    def _update_radii(self, state: BodyState) -> None:
-        """Pan's local volume rule (eq. 12), at every sphere when volume preservation is on."""
-        model = self.model
-        if not np.isfinite(model.volume_compliances).any():
-            return
-        kernels.local_volume_radii(
-            state.point_positions,
             model.sphere_centre_points,
             model.sphere_neighbor_offsets,
             model.sphere_neighbor_indices,
             model.sphere_rest_radii,
             self._rest_spans,
+            self._bulge,
+            state.sphere_quaternions,
+            state.sphere_rotations,
             state.sphere_radii,
+            self._f,
         )
 
 
