@@ -110,3 +110,31 @@ def test_reset_returns_to_rest_and_opens_the_graspers(organ):
     assert not grasper.is_closed and grasper.grasped_points.size == 0
     assert np.array_equal(sim.point_positions(), sim.model.point_rest_positions)
     assert sim.frame == 0 and sim.time == 0.0
+
+
+def test_results_do_not_depend_on_the_thread_count(organ):
+    """The parts are swept side by side in a fixed arithmetic order: one thread or several give
+    the same bits (docs/deformation.md, Performance)."""
+    import numba
+
+    def run(threads: int) -> tuple[np.ndarray, np.ndarray]:
+        numba.set_num_threads(threads)
+        sim = mc.Simulation(organ)
+        rest = sim.model.point_rest_positions
+        top = rest[:, 1].max()
+        sim.pin(region=mc.Box([-1.0, top - 0.01, -1.0], [1.0, top + 1.0, 1.0]))
+        grasper = sim.add_grasper(position=rest[np.argmin(rest[:, 1])])
+        grasper.close()
+        grasper.move_to(rest[np.argmin(rest[:, 1])] + [0.0, -0.01, 0.0])
+        sim.step(10)
+        assert np.abs(sim.point_positions() - rest).max() > 1e-3  # it moved
+        return sim.point_positions(), sim.surface_normals()
+
+    default = numba.get_num_threads()
+    try:
+        one = run(1)
+        many = run(max(2, default))
+    finally:
+        numba.set_num_threads(default)
+    np.testing.assert_array_equal(one[0], many[0])
+    np.testing.assert_array_equal(one[1], many[1])
