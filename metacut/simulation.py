@@ -221,8 +221,8 @@ class Simulation:
         surface = organ.surface
         self._faces = np.ascontiguousarray(surface.faces, dtype=np.int64)
         self._rest_vertices = np.ascontiguousarray(surface.vertices, dtype=np.float64)
-        self._skin_indices = np.ascontiguousarray(organ.skin_sphere_indices, dtype=np.int64)
-        self._skin_weights = np.ascontiguousarray(organ.skin_weights, dtype=np.float64)
+        skin_indices = np.ascontiguousarray(organ.skin_sphere_indices, dtype=np.int64)
+        skin_weights = np.ascontiguousarray(organ.skin_weights, dtype=np.float64)
         self._rest_centres = np.ascontiguousarray(organ.sphere_centers, dtype=np.float64)
         self._centres = np.empty_like(self._rest_centres)
         self._radius_scale = np.ones(self.model.sphere_count)
@@ -243,8 +243,8 @@ class Simulation:
         )
         eval_skin(
             self._rest_vertices,
-            self._skin_indices,
-            self._skin_weights,
+            skin_indices,
+            skin_weights,
             self._rest_centres,
             self._centres,
             self.state.sphere_rotations,
@@ -252,13 +252,13 @@ class Simulation:
             self.state.surface_vertices,
             sphere_maps_out=self._sphere_maps,
         )
-        self._bind_in_locality_order()
+        self._bind_in_locality_order(skin_indices, skin_weights)
         self.pins: list[Pin] = []
         self.tools: list[Tool] = []
         self.frame = 0
         self.timers: dict[str, float] = {"instruments": 0.0, "solver": 0.0, "skinning": 0.0}
 
-    def _bind_in_locality_order(self) -> None:
+    def _bind_in_locality_order(self, skin_indices: np.ndarray, skin_weights: np.ndarray) -> None:
         """The per-frame skin binding, stored in Morton order of the rest vertices (results
         come out in the surface's own vertex order through ``_vertex_slots``)."""
         slots = locality_order(self._rest_vertices)
@@ -266,8 +266,8 @@ class Simulation:
         rank[slots] = np.arange(len(slots))
         self._vertex_slots = slots
         self._bound_rest = np.ascontiguousarray(self._rest_vertices[slots])
-        self._bound_indices = np.ascontiguousarray(self._skin_indices[slots])
-        self._bound_weights = np.ascontiguousarray(self._skin_weights[slots])
+        self._bound_indices = np.ascontiguousarray(skin_indices[slots])
+        self._bound_weights = np.ascontiguousarray(skin_weights[slots])
         faces = self._faces[np.argsort(rank[self._faces].min(axis=1), kind="stable")]
         self._bound_faces = np.ascontiguousarray(faces)
         self._bound_face_offsets, self._bound_face_ids = vertex_face_csr(rank[faces], len(slots))

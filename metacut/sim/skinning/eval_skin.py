@@ -6,10 +6,12 @@ The blend is Bai 2018's rotation-aware linear blend with Pan 2015's bulging fact
     v = sum_j w_j (c_j + s_j R_j (v0 - c0_j)),    s_j = r_j / r0_j,
 
 over the K spheres ``j`` bound to the vertex (``metacut.geometry.skin_binding.bind_skin``). The
-binding is made once at rest; :func:`eval_skin` and :func:`vertex_normals` run every frame and
-write into arrays the caller allocated once (``vertices_out``, ``normals_out`` and the scratch
-``sphere_maps_out``, ``face_normals_out``), so a frame allocates nothing. The vertex -> face
-table the normals need is built once with :func:`vertex_face_csr`.
+binding is made once at rest. :func:`eval_skin` and :func:`vertex_normals` are the checked entry
+points: they write into arrays the caller allocated (``vertices_out``, ``normals_out`` and the
+scratch ``sphere_maps_out``, ``face_normals_out``). The per-frame path is
+:func:`metacut.sim.skinning.kernels.skin_frame`, one unchecked numba call over arrays validated
+once through these, allocating nothing. The vertex -> face table the normals need is built once
+with :func:`vertex_face_csr`.
 
 Every array must already have its documented dtype and be C-contiguous: these functions refuse
 anything else (``ValueError`` naming the parameter) rather than copy it every frame. Index
