@@ -68,3 +68,19 @@ def static_displacement(
     u = np.zeros(3 * model.point_count)
     u[free] = sla.spsolve(matrix[free][:, free].tocsc(), load.ravel()[free])
     return u.reshape(-1, 3)
+
+
+def free_displacement(model: BodyModel, forces: np.ndarray) -> np.ndarray:
+    """(P, 3) displacement, m, of the unsupported network under self-equilibrated point forces
+    (P, 3) N (no net force or torque), its rigid part removed.
+
+    The stiffness has the six rigid modes as its null space; a mass-proportional shift of
+    1e-9 of the mean stiffness makes it solvable without moving the answer measurably (the
+    load has no component along those modes), and the rigid part left is projected out."""
+    from tests.reference.fe_free import remove_rigid
+
+    matrix = stiffness_matrix(model)
+    masses = np.repeat(model.point_masses, 3)
+    shift = 1e-9 * matrix.diagonal().mean() / masses.mean()
+    u = sla.spsolve((matrix + sp.diags(shift * masses)).tocsc(), np.asarray(forces).ravel())
+    return remove_rigid(model.point_rest_positions, u.reshape(-1, 3))

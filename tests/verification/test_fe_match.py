@@ -2,7 +2,9 @@
 
 The reference is P2 (quadratic) tetrahedra from TetGen + scikit-fem (``tests/reference``), the
 clamp the same material in both models (``tests/reference/fe_match.py``). The issue asks for
-about 20 % relative L2 over the surface vertices.
+about 20 % relative L2 over the surface vertices. A clamp-free check (``tests/reference/
+fe_free.py``) bends the free organ by a self-equilibrated body force, so that the figure does
+not depend on how each model represents a clamp.
 """
 
 from __future__ import annotations
@@ -10,22 +12,36 @@ from __future__ import annotations
 import pytest
 
 import metacut as mc
+from tests.reference.fe_free import compare_free_bending
 from tests.reference.fe_match import compare_with_fe
 
 TISSUE = mc.Material(youngs_modulus=5e3, poisson_ratio=0.45, density=1060.0, damping=10.0)
 
 
-def test_sofa_liver_sag_matches_finite_elements(shared_data):
-    """Measured: relative L2 0.221 (equilibrium) and 0.217 (XPBD, 4 x 2), magnitude 0.89 and
-    1.07 of the FE's; ``python bench/fe_compare.py`` prints them."""
-    organ = mc.build_organ(
+@pytest.fixture(scope="module")
+def sofa_liver(shared_data) -> mc.Organ:
+    return mc.build_organ(
         shared_data / "sofa" / "liver-smoothUV.obj", scale=0.03, spheres=500, seed=1, quiet=True
     )
-    result = compare_with_fe(organ, TISSUE, frames=180)
+
+
+def test_sofa_liver_sag_matches_finite_elements(sofa_liver):
+    """Measured: relative L2 0.221 (equilibrium) and 0.217 (XPBD, 4 x 2), magnitude 0.89 and
+    1.07 of the FE's; ``python bench/fe_compare.py`` prints them."""
+    result = compare_with_fe(sofa_liver, TISSUE, frames=180)
     assert result["oracle_rel_l2"] < 0.3
     assert result["xpbd_rel_l2"] < 0.3
     assert 0.8 < result["oracle_ratio"] < 1.25
     assert 0.8 < result["xpbd_ratio"] < 1.25
+
+
+def test_free_sofa_liver_bends_as_finite_elements_do(sofa_liver):
+    """No clamp: the free liver under a self-equilibrated bending load. Measured: magnitude
+    1.04 of the FE's, relative L2 0.32 after removing each rigid part (the shape error is the
+    network's anisotropy and the skinning, as in the clamped sag)."""
+    result = compare_free_bending(sofa_liver, TISSUE)
+    assert 0.85 < result["ratio"] < 1.2
+    assert result["rel_l2"] < 0.4
 
 
 @pytest.mark.xfail(
