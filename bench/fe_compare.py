@@ -2,14 +2,16 @@
 
     python bench/fe_compare.py --json            # SOFA liver, scale 0.03, 500 spheres
     python bench/fe_compare.py --order 1         # P1 instead of P2 (seconds instead of ~35 s)
+    python bench/fe_compare.py --free            # also the clamp-free bending check
 
 Both hang the organ from the same clamped material (the balls of the spheres in the top
 ``--band`` of the centres' height); ``tests/reference/fe_match.py`` says how. Gravity is
 1 m/s^2 (small load, linear regime). Reported: relative L2 over the surface vertices for the
 model's exact equilibrium (``oracle``) and for the dynamic solver after ``--frames`` frames
 (``xpbd``), the magnitude ratio model / FE, and the shape error after the best scalar
-rescaling. Uses the test-only references in ``tests/reference`` (TetGen + scikit-fem:
-``pip install -e ".[test]"``). Never asserts.
+rescaling. ``--free`` adds ``free_*``: the free organ bent by a self-equilibrated body force
+(``tests/reference/fe_free.py``), which no clamp enters. Uses the test-only references in
+``tests/reference`` (TetGen + scikit-fem: ``pip install -e ".[test]"``). Never asserts.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ DEFAULT_MESH = REPO / ".." / "shared" / "data" / "sofa" / "liver-smoothUV.obj"
 
 def main(argv: list[str] | None = None) -> int:
     import metacut as mc
+    from tests.reference.fe_free import compare_free_bending
     from tests.reference.fe_match import compare_with_fe
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -37,6 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--frames", type=int, default=180)
     parser.add_argument("--substeps", type=int, default=4)
     parser.add_argument("--iterations", type=int, default=2)
+    parser.add_argument("--free", action="store_true", help="also the clamp-free bending check")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
 
@@ -56,6 +60,9 @@ def main(argv: list[str] | None = None) -> int:
             iterations=args.iterations,
         ),
     }
+    if args.free:
+        free = compare_free_bending(organ, material, order=args.order)
+        result.update({f"free_{key}": value for key, value in free.items()})
     if args.json:
         print(json.dumps(result))
     else:
