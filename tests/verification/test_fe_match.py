@@ -46,8 +46,9 @@ def test_free_sofa_liver_bends_as_finite_elements_do(sofa_liver):
 
 @pytest.mark.xfail(
     strict=True,
-    reason="known gap (issue 3): on the default organ the calibration fitted to beams does not "
-    "carry over; with 500 spheres the surface misses the FE sag by 0.57 relative L2 (XPBD 0.98)",
+    reason="known gap (issue 3): the network softens as spheres overlap more, and the default "
+    "organ at 500 spheres is packed 33x (1.64x too soft in free bending; its surface misses the "
+    "clamped FE sag by 0.57 relative L2, XPBD 0.98); docs/deformation.md",
 )
 def test_default_organ_sag_matches_finite_elements():
     organ = mc.default_organ(spheres=500)
