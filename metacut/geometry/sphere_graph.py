@@ -3,11 +3,19 @@
 Link rule (Pan eq. 5 with a connectivity guarantee, algorithms.md Sect. 1.6):
 1. candidate pairs are the overlapping pairs (``|c_i - c_j| < r_i + r_j``) plus, so that no sphere is
    isolated, each sphere's few nearest spheres by surface gap; only pairs within one shell;
-2. a maximum spanning forest on overlap depth ``r_i + r_j - |c_i - c_j|`` (Kruskal, strongest first,
-   first among pairs whose ends are under the cap, then any pair still needed) makes every shell one
-   connected component;
-3. each sphere is then filled up to ``max_links`` with its strongest remaining overlaps, a pair being
-   added only while both ends are under the cap.
+2. a spanning forest (Kruskal, first among pairs whose ends are under the cap, then any pair still
+   needed) makes every shell one connected component;
+3. each sphere is then filled up to ``max_links`` with its remaining overlaps, a pair being added
+   only while both ends are under the cap.
+
+Both passes take overlapping pairs in order of their *span* ``|c_i - c_j| / (r_i + r_j)``, widest
+first (then the non-overlapping ones, smallest gap first). Where spheres nest deeply (the ball
+volume 20-40x the organ's), the deepest overlaps are nearly coincident pairs: a graph built from
+them reaches only a sphere's own neighbourhood, and the point network built on it softens as the
+packing densifies. Against finite elements on the free organ (``tests/reference/fe_free.py``,
+same link count), deepest-first read 0.77x (SOFA liver, 250 spheres) to 1.64x (default organ,
+500) of the FE's bending; widest-first 0.76x to 0.95x, and the dense default organ's shape error
+fell from 0.82 to 0.38 (docs/deformation.md).
 """
 
 from __future__ import annotations
@@ -65,7 +73,7 @@ def _find(parent, a):
 
 @njit(cache=True)
 def _capped_links(pairs, depth, order, sphere_count, max_links):
-    """Degree-capped spanning forest, then fill-up; pairs visited in ``order`` (strongest first).
+    """Degree-capped spanning forest, then fill-up; pairs visited in ``order``.
 
     Pass 1: Kruskal over pairs whose ends are both under the cap. Pass 2: Kruskal over the rest,
     to join what pass 1 left apart (only here may a sphere exceed the cap). Pass 3: add overlapping
@@ -111,7 +119,11 @@ def build_links(
     if len(radii) < 2:
         return np.zeros((0, 2), dtype=np.int64)
     pairs, depth = candidate_pairs(centers, radii, shells)
-    order = np.lexsort((pairs[:, 1], pairs[:, 0], -depth)).astype(np.int64)
+    reach = radii[pairs[:, 0]] + radii[pairs[:, 1]]
+    span = 1.0 - depth / reach  # |c_i - c_j| / (r_i + r_j): < 1 for an overlapping pair
+    order = np.lexsort((pairs[:, 1], pairs[:, 0], np.where(depth > 0.0, -span, span))).astype(
+        np.int64
+    )
     chosen = _capped_links(pairs, depth, order, len(radii), max_links)
     return _bridge_components(centers, radii, shells, pairs[chosen])
 

@@ -40,7 +40,7 @@ def test_one_component_per_shell_and_no_link_across_shells():
     assert np.all(shells[links[:, 0]] == shells[links[:, 1]])
 
 
-def test_dense_cluster_respects_the_cap_and_prefers_deep_overlaps():
+def test_dense_cluster_respects_the_cap_and_prefers_wide_overlaps():
     rng = np.random.default_rng(0)
     centers = rng.random((200, 3))
     radii = np.full(200, 0.3)  # every sphere overlaps dozens of others
@@ -49,8 +49,10 @@ def test_dense_cluster_respects_the_cap_and_prefers_deep_overlaps():
     assert degree.max() <= 9
     assert degree.min() >= 1
     assert component_count(links, 200) == 1
-    mean_linked = np.linalg.norm(centers[links[:, 0]] - centers[links[:, 1]], axis=1).mean()
-    assert mean_linked < 0.5 * 0.66  # much shorter than the mean distance of random pairs (0.66)
+    linked = np.linalg.norm(centers[links[:, 0]] - centers[links[:, 1]], axis=1)
+    assert linked.max() < 0.6  # every link is an overlap (r_i + r_j = 0.6)
+    # Widest first: the linked pairs are far longer than overlapping pairs on average (0.42).
+    assert linked.mean() > 0.55
 
 
 def test_csr_and_laplacian_of_a_square():

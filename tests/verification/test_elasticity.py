@@ -62,12 +62,11 @@ def _lateral_contraction(volume_preservation: bool) -> float:
 def test_poisson_ratio_comes_from_the_volume_term():
     with_volume = _lateral_contraction(True)
     links_only = _lateral_contraction(False)
-    # Links alone give a Cauchy-like network (nu near 1/4 if isotropic and affine; this one
-    # relaxes to 0.16); the volume term raises it (to 0.27; 0.45 asked: a known gap, see
-    # docs/deformation.md).
-    assert 0.1 < links_only < 0.3
-    assert with_volume > links_only + 0.03
-    assert with_volume < 0.5
+    # Links alone give a network whose lateral contraction is its own (0.39 measured; 1/4 for an
+    # isotropic affine one); the volume term brings it to the 0.45 asked (0.43 measured; 0.27
+    # with the deepest-overlap link graph, docs/deformation.md).
+    assert with_volume == pytest.approx(STIFF.poisson_ratio, abs=0.05)
+    assert links_only < with_volume - 0.03
 
 
 def test_dynamic_solver_settles_at_the_model_equilibrium(small_organ):
