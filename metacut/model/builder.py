@@ -80,7 +80,7 @@ class BuildParameters:
     density: float = 1060.0
     min_radius_factor: float = 0.25
     protrusion_m: float | None = None
-    max_links: int = 9
+    max_links: int = 8
     skin_spheres: int = 4
 
     def validated(self) -> BuildParameters:

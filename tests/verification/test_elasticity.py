@@ -30,13 +30,13 @@ def _cantilever_ratio(width: float, spheres: int) -> float:
 
 
 def test_cantilever_beam_deflects_as_euler_bernoulli_predicts():
-    # Square 1 m x 10 cm beam, sag/L = 5 %: measured 0.75 (docs/deformation.md).
+    # Square 1 m x 10 cm beam, sag/L = 5 %: measured 0.78 (docs/deformation.md).
     assert _cantilever_ratio(THICKNESS, 200) == pytest.approx(1.0, abs=0.3)
 
 
 def test_thin_plate_deflects_as_euler_bernoulli_predicts():
     # Width 5 x thickness: the medial spheres form one layer (a centre-only model has no
-    # bending stiffness across it). Measured 1.10.
+    # bending stiffness across it). Measured 1.20.
     assert _cantilever_ratio(5.0 * THICKNESS, 300) == pytest.approx(1.0, abs=0.3)
 
 
