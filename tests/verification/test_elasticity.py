@@ -62,8 +62,8 @@ def _lateral_contraction(volume_preservation: bool) -> float:
 def test_poisson_ratio_comes_from_the_volume_term():
     with_volume = _lateral_contraction(True)
     links_only = _lateral_contraction(False)
-    # Links alone give a network whose lateral contraction is its own (0.39 measured; 1/4 for an
-    # isotropic affine one); the volume term brings it to the 0.45 asked (0.43 measured; 0.27
+    # Links alone give a network whose lateral contraction is its own (0.37 measured; 1/4 for an
+    # isotropic affine one); the volume term brings it to the 0.45 asked (0.41 measured; 0.27
     # with the deepest-overlap link graph, docs/deformation.md).
     assert with_volume == pytest.approx(STIFF.poisson_ratio, abs=0.05)
     assert links_only < with_volume - 0.03

@@ -26,8 +26,8 @@ def sofa_liver(shared_data) -> mc.Organ:
 
 
 def test_sofa_liver_sag_matches_finite_elements(sofa_liver):
-    """Measured: relative L2 0.222 (equilibrium) and 0.229 (XPBD, 4 x 2), magnitude 1.06 and
-    1.07 of the FE's; ``python bench/fe_compare.py`` prints them."""
+    """Measured: relative L2 0.239 (equilibrium) and 0.250 (XPBD, 4 x 2), magnitude 1.10 and
+    1.11 of the FE's; ``python bench/fe_compare.py`` prints them."""
     result = compare_with_fe(sofa_liver, TISSUE, frames=180)
     assert result["oracle_rel_l2"] < 0.3
     assert result["xpbd_rel_l2"] < 0.3
@@ -37,7 +37,7 @@ def test_sofa_liver_sag_matches_finite_elements(sofa_liver):
 
 def test_free_sofa_liver_bends_as_finite_elements_do(sofa_liver):
     """No clamp: the free liver under a self-equilibrated bending load. Measured: magnitude
-    0.86 of the FE's, relative L2 0.27 after removing each rigid part (the shape error is the
+    0.93 of the FE's, relative L2 0.24 after removing each rigid part (the shape error is the
     network's anisotropy and the skinning, as in the clamped sag)."""
     result = compare_free_bending(sofa_liver, TISSUE)
     assert 0.75 < result["ratio"] < 1.25
@@ -47,7 +47,7 @@ def test_free_sofa_liver_bends_as_finite_elements_do(sofa_liver):
 @pytest.mark.xfail(
     strict=True,
     reason="known gap (issue 3): with 500 spheres the default organ's surface misses the clamped "
-    "FE sag by 0.42 relative L2 (XPBD 0.46; 0.38 without a clamp); docs/deformation.md",
+    "FE sag by 0.50 relative L2 (XPBD 0.56; 0.44 without a clamp); docs/deformation.md",
 )
 def test_default_organ_sag_matches_finite_elements():
     organ = mc.default_organ(spheres=500)
