@@ -30,6 +30,7 @@ from tests.reference.fe_sag import (
     _orient_positive,
     assemble_elasticity,
     relative_l2,
+    remove_rigid,
     tetrahedralize,
 )
 from tests.reference.network_static import free_displacement
@@ -66,20 +67,6 @@ def relieve(x: np.ndarray, masses: np.ndarray, acceleration: np.ndarray) -> np.n
     inertia -= np.einsum("n,na,nb->ab", masses, r, r)
     spin = np.linalg.solve(inertia, torque)
     return acceleration - (force / total)[None, :] - np.cross(spin[None, :], r)
-
-
-def remove_rigid(x: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """(N, 3) displacement u at x less its least-squares rigid part ``t + theta x (x - c)``."""
-    r = x - x.mean(axis=0)
-    basis = np.zeros((len(x), 3, 6))
-    basis[:, :, :3] = np.eye(3)
-    # theta x r = -[r]x theta: columns for theta_x, theta_y, theta_z.
-    basis[:, 0, 4], basis[:, 0, 5] = r[:, 2], -r[:, 1]
-    basis[:, 1, 3], basis[:, 1, 5] = -r[:, 2], r[:, 0]
-    basis[:, 2, 3], basis[:, 2, 4] = r[:, 1], -r[:, 0]
-    matrix = basis.reshape(-1, 6)
-    coefficients = np.linalg.lstsq(matrix, u.ravel(), rcond=None)[0]
-    return (u.ravel() - matrix @ coefficients).reshape(-1, 3)
 
 
 def free_bending_fe(

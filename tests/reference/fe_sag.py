@@ -57,6 +57,7 @@ __all__ = [
     "assemble_elasticity",
     "cantilever_tip_deflection",
     "relative_l2",
+    "remove_rigid",
     "repair_self_intersections",
     "self_intersections",
     "static_sag",
@@ -433,6 +434,20 @@ def relative_l2(displacement: np.ndarray, reference: np.ndarray) -> float:
     displacement = np.asarray(displacement, dtype=np.float64)
     reference = np.asarray(reference, dtype=np.float64)
     return float(np.linalg.norm(displacement - reference) / np.linalg.norm(reference))
+
+
+def remove_rigid(x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """(N, 3) displacement u at x less its least-squares rigid part ``t + theta x (x - c)``."""
+    r = x - x.mean(axis=0)
+    basis = np.zeros((len(x), 3, 6))
+    basis[:, :, :3] = np.eye(3)
+    # theta x r = -[r]x theta: columns for theta_x, theta_y, theta_z.
+    basis[:, 0, 4], basis[:, 0, 5] = r[:, 2], -r[:, 1]
+    basis[:, 1, 3], basis[:, 1, 5] = -r[:, 2], r[:, 0]
+    basis[:, 2, 3], basis[:, 2, 4] = r[:, 1], -r[:, 0]
+    matrix = basis.reshape(-1, 6)
+    coefficients = np.linalg.lstsq(matrix, u.ravel(), rcond=None)[0]
+    return (u.ravel() - matrix @ coefficients).reshape(-1, 3)
 
 
 def cantilever_tip_deflection(

@@ -16,6 +16,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
 from metacut.model.body import BodyModel
+from tests.reference.fe_sag import remove_rigid
 
 
 def stiffness_matrix(model: BodyModel, *, volume: bool = True) -> sp.csr_matrix:
@@ -77,8 +78,6 @@ def free_displacement(model: BodyModel, forces: np.ndarray) -> np.ndarray:
     The stiffness has the six rigid modes as its null space; a mass-proportional shift of
     1e-9 of the mean stiffness makes it solvable without moving the answer measurably (the
     load has no component along those modes), and the rigid part left is projected out."""
-    from tests.reference.fe_free import remove_rigid
-
     matrix = stiffness_matrix(model)
     masses = np.repeat(model.point_masses, 3)
     shift = 1e-9 * matrix.diagonal().mean() / masses.mean()

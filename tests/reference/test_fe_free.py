@@ -11,9 +11,8 @@ from tests.reference.fe_free import (
     free_bending_fe,
     principal_frame,
     relieve,
-    remove_rigid,
 )
-from tests.reference.fe_sag import tetrahedralize
+from tests.reference.fe_sag import remove_rigid, tetrahedralize
 
 
 def test_relieved_load_has_no_net_force_or_torque():
