@@ -13,9 +13,10 @@ first (then the non-overlapping ones, smallest gap first). Where spheres nest de
 volume 20-40x the organ's), the deepest overlaps are nearly coincident pairs: a graph built from
 them reaches only a sphere's own neighbourhood, and the point network built on it softens as the
 packing densifies. Against finite elements on the free organ (``tests/reference/fe_free.py``,
-same link count), deepest-first read 0.77x (SOFA liver, 250 spheres) to 1.64x (default organ,
-500) of the FE's bending; widest-first 0.76x to 0.95x, and the dense default organ's shape error
-fell from 0.82 to 0.38 (docs/deformation.md).
+9 links per sphere), deepest-first read 0.77x (SOFA liver, 250 spheres) to 1.64x (default
+organ, 500) of the FE's bending; widest-first 0.76x to 0.95x (0.86x to 1.12x at the builder's
+cap of 8), and the dense default organ's shape error fell from 0.82 to 0.38 (0.44 at 8)
+(docs/deformation.md).
 """
 
 from __future__ import annotations
