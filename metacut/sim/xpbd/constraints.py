@@ -78,28 +78,74 @@ def quaternion_to_matrix(q: np.ndarray, out: np.ndarray) -> None:
 def extract_rotation(a: np.ndarray, q: np.ndarray, r: np.ndarray, iterations: int) -> None:
     """Rotation part of ``a`` (3x3), refined in place from the warm start ``q`` (w, x, y, z).
 
-    Müller et al. 2016, "A robust method to extract the rotational part of deformations":
-    rotate q by the axis-angle ``omega = sum_k R_k x A_k / |sum_k R_k . A_k|`` until it stops.
-    Writes the matrix to ``r``. Handles singular and inverted ``a`` (no polar decomposition
-    breakdown).
+    Müller et al. 2016, "A robust method to extract the rotational part of deformations": turn
+    q by the axis-angle ``omega`` that makes ``a R^T`` symmetric, until it stops. The paper's
+    step is ``omega = g / |tr S|`` with ``g = sum_k r_k x a_k`` (the columns of R and a) and
+    ``S = sym(a R^T)``; it shrinks the error angle only about threefold per iteration (20
+    iterations left a 1e-2 rad warm start 1e-11 off). Linearising ``skew(a R^T) = 0`` gives the
+    Newton step ``omega = (tr S I - S)^-1 g``, whose matrix tends to the paper's ``tr S I`` for
+    small strain: it converges quadratically (2 to 4 iterations). It is taken, at most 1 rad
+    long, while that matrix is positive definite (the sum of any two principal stretches is
+    positive); otherwise, for singular or inverted ``a``, the paper's robust step is. Writes the
+    matrix to ``r``.
     """
     for _ in range(iterations):
         quaternion_to_matrix(q, r)
         ox = 0.0
         oy = 0.0
         oz = 0.0
-        dot = 0.0
         for k in range(3):
             rx, ry, rz = r[0, k], r[1, k], r[2, k]
             ax, ay, az = a[0, k], a[1, k], a[2, k]
             ox += ry * az - rz * ay
             oy += rz * ax - rx * az
             oz += rx * ay - ry * ax
-            dot += rx * ax + ry * ay + rz * az
-        scale = 1.0 / (abs(dot) + 1e-9)
-        ox *= scale
-        oy *= scale
-        oz *= scale
+        s00 = a[0, 0] * r[0, 0] + a[0, 1] * r[0, 1] + a[0, 2] * r[0, 2]
+        s11 = a[1, 0] * r[1, 0] + a[1, 1] * r[1, 1] + a[1, 2] * r[1, 2]
+        s22 = a[2, 0] * r[2, 0] + a[2, 1] * r[2, 1] + a[2, 2] * r[2, 2]
+        s01 = 0.5 * (
+            a[0, 0] * r[1, 0]
+            + a[0, 1] * r[1, 1]
+            + a[0, 2] * r[1, 2]
+            + a[1, 0] * r[0, 0]
+            + a[1, 1] * r[0, 1]
+            + a[1, 2] * r[0, 2]
+        )
+        s02 = 0.5 * (
+            a[0, 0] * r[2, 0]
+            + a[0, 1] * r[2, 1]
+            + a[0, 2] * r[2, 2]
+            + a[2, 0] * r[0, 0]
+            + a[2, 1] * r[0, 1]
+            + a[2, 2] * r[0, 2]
+        )
+        s12 = 0.5 * (
+            a[1, 0] * r[2, 0]
+            + a[1, 1] * r[2, 1]
+            + a[1, 2] * r[2, 2]
+            + a[2, 0] * r[1, 0]
+            + a[2, 1] * r[1, 1]
+            + a[2, 2] * r[1, 2]
+        )
+        trace = s00 + s11 + s22
+        h00, h11, h22 = trace - s00, trace - s11, trace - s22
+        tiny = 1e-6 * trace * trace
+        minor = h00 * h11 - s01 * s01
+        det = (
+            h00 * (h11 * h22 - s12 * s12)
+            + s01 * (-s01 * h22 - s12 * s02)
+            - s02 * (s01 * s12 + h11 * s02)
+        )
+        if trace > 0.0 and h00 > 0.0 and minor > tiny and det > tiny * trace:
+            ox, oy, oz = solve_symmetric3(h00, -s01, -s02, h11, -s12, h22, ox, oy, oz)
+            length = np.sqrt(ox * ox + oy * oy + oz * oz)
+            if length > 1.0:
+                ox, oy, oz = ox / length, oy / length, oz / length
+        else:
+            scale = 1.0 / (abs(trace) + 1e-9)
+            ox *= scale
+            oy *= scale
+            oz *= scale
         angle = np.sqrt(ox * ox + oy * oy + oz * oz)
         if angle < 1e-12:
             break

@@ -186,6 +186,9 @@ def substep_start(
     ``use_global``, the global volume gradient ``sum_i V_i cof_i D_p`` (P, 3). Start gradients
     keep angular momentum exactly (like the links' start directions) and save a pass per sweep.
     The parts run side by side (each scatters into its own points), then the clusters between.
+    The per-cluster rows (here, and the multipliers of the sweeps) are indexed by the cluster's
+    place ``k`` in ``cluster_order``, not by its sphere, so each part's rows are contiguous and
+    the two threads never write the same cache line (indexed by sphere, a frame took about 3 % longer).
     """
     gradient[:, :] = 0.0
     for group in prange(SOLVER_PARTS):
@@ -262,9 +265,9 @@ def _substep_start_group(
         _, c00, c01, c02, c10, c11, c12, c20, c21, c22 = volume_terms(
             f00, f01, f02, f10, f11, f12, f20, f21, f22
         )
-        cofactors[i, 0], cofactors[i, 1], cofactors[i, 2] = c00, c01, c02
-        cofactors[i, 3], cofactors[i, 4], cofactors[i, 5] = c10, c11, c12
-        cofactors[i, 6], cofactors[i, 7], cofactors[i, 8] = c20, c21, c22
+        cofactors[k, 0], cofactors[k, 1], cofactors[k, 2] = c00, c01, c02
+        cofactors[k, 3], cofactors[k, 4], cofactors[k, 5] = c10, c11, c12
+        cofactors[k, 6], cofactors[k, 7], cofactors[k, 8] = c20, c21, c22
         volume = cluster_volumes[i]
         total = 0.0
         for c in range(start, stop):
@@ -278,14 +281,21 @@ def _substep_start_group(
                 gradient[p, 0] += volume * g0
                 gradient[p, 1] += volume * g1
                 gradient[p, 2] += volume * g2
-        norms[i] = total
+        norms[k] = total
         _laplacian_frame(
-            x_start, masses, centre_points, neighbor_offsets, neighbor_indices, i, laplacian_frames
+            x_start,
+            masses,
+            centre_points,
+            neighbor_offsets,
+            neighbor_indices,
+            i,
+            k,
+            laplacian_frames,
         )
 
 
 @njit(cache=True, inline="always")
-def _laplacian_frame(x, masses, centre_points, neighbor_offsets, neighbor_indices, m, frames):
+def _laplacian_frame(x, masses, centre_points, neighbor_offsets, neighbor_indices, m, slot, frames):
     """Sphere m's Laplacian group (its centre and its neighbours' centres) at ``x``: the
     Laplacian ``c_m - mean_j c_j``, the centre of mass, and the inverse inertia about it
     (second moments taken about ``c_m`` first, which keeps the subtraction well conditioned)."""
@@ -316,13 +326,13 @@ def _laplacian_frame(x, masses, centre_points, neighbor_offsets, neighbor_indice
         szz += m_q * rz * rz
     n = stop - start
     inv_n = 1.0 / n if n > 0 else 0.0
-    frames[m, 0] = -sx * inv_n
-    frames[m, 1] = -sy * inv_n
-    frames[m, 2] = -sz * inv_n
+    frames[slot, 0] = -sx * inv_n
+    frames[slot, 1] = -sy * inv_n
+    frames[slot, 2] = -sz * inv_n
     cx, cy, cz = mx / total, my / total, mz / total
-    frames[m, 3] = ox + cx
-    frames[m, 4] = oy + cy
-    frames[m, 5] = oz + cz
+    frames[slot, 3] = ox + cx
+    frames[slot, 4] = oy + cy
+    frames[slot, 5] = oz + cz
     # Second moments about the centre of mass, then the inertia tensor r^2 I - r r^T.
     xx = sxx - total * cx * cx
     xy = sxy - total * cx * cy
@@ -331,12 +341,12 @@ def _laplacian_frame(x, masses, centre_points, neighbor_offsets, neighbor_indice
     yz = syz - total * cy * cz
     zz = szz - total * cz * cz
     a00, a01, a02, a11, a12, a22 = inverse_symmetric3(yy + zz, -xy, -xz, xx + zz, -yz, xx + yy)
-    frames[m, 6] = a00
-    frames[m, 7] = a01
-    frames[m, 8] = a02
-    frames[m, 9] = a11
-    frames[m, 10] = a12
-    frames[m, 11] = a22
+    frames[slot, 6] = a00
+    frames[slot, 7] = a01
+    frames[slot, 8] = a02
+    frames[slot, 9] = a11
+    frames[slot, 10] = a12
+    frames[slot, 11] = a22
 
 
 @njit(cache=True)
@@ -358,7 +368,8 @@ def solve_cluster_volumes(
 ):
     """Volume constraints ``C_i = det F_i - 1`` on clusters ``order[first:last]`` (one sweep).
 
-    ``grad_p C = cof(F) D_p`` with ``cof`` from :func:`cluster_cofactors`.
+    ``grad_p C = cof(F) D_p`` with ``cof`` from :func:`substep_start`; ``cofactors``,
+    ``norms`` and ``lam`` are indexed by place ``k`` in ``order``.
     """
     for k in range(first, last):
         i = order[k]
@@ -371,11 +382,11 @@ def solve_cluster_volumes(
         )
         det = determinant9(f00, f01, f02, f10, f11, f12, f20, f21, f22)
         alpha_tilde = compliances[i] * inv_h2
-        dl = xpbd_delta_lambda(det - rest_dets[i], lam[i], norms[i], alpha_tilde)
-        lam[i] += dl
-        c00, c01, c02 = cofactors[i, 0], cofactors[i, 1], cofactors[i, 2]
-        c10, c11, c12 = cofactors[i, 3], cofactors[i, 4], cofactors[i, 5]
-        c20, c21, c22 = cofactors[i, 6], cofactors[i, 7], cofactors[i, 8]
+        dl = xpbd_delta_lambda(det - rest_dets[i], lam[k], norms[k], alpha_tilde)
+        lam[k] += dl
+        c00, c01, c02 = cofactors[k, 0], cofactors[k, 1], cofactors[k, 2]
+        c10, c11, c12 = cofactors[k, 3], cofactors[k, 4], cofactors[k, 5]
+        c20, c21, c22 = cofactors[k, 6], cofactors[k, 7], cofactors[k, 8]
         for c in range(start, stop):
             p = cluster_points[c]
             s = w[p] * dl
@@ -449,7 +460,9 @@ def sphere_frames(
     with ``d = sum_j |c_j - c_s|`` over its neighbours at rest and now, so compressed
     neighbourhoods bulge and stretched ones thin.
 
-    Halves of the spheres run side by side; ``f`` is a (SOLVER_PARTS, 3, 3) work array.
+    Halves of the spheres run side by side; ``f`` is a (SOLVER_PARTS, 4, 3, 3) work array, of
+    which each half uses ``f[part, 0]`` (the padding keeps the halves' scratch on separate cache
+    lines).
     """
     count = cluster_offsets.shape[0] - 1
     for part in prange(SOLVER_PARTS):
@@ -467,7 +480,7 @@ def sphere_frames(
             quaternions,
             rotations,
             radii,
-            f[part],
+            f[part, 0],
             part * count // SOLVER_PARTS,
             (part + 1) * count // SOLVER_PARTS,
         )
@@ -533,7 +546,7 @@ def solve_laplacian(
     last,
 ):
     """Rotation-aware Laplacian constraints on the centres of spheres ``order[first:last]``
-    (Pan eq. 9-11).
+    (Pan eq. 9-11); ``lam`` and ``laplacian_frames`` rows are indexed by place in ``order``.
 
     ``C_m = c_m - mean_j c_j - R_m L_m`` with gradient I on sphere m and -I/n on each neighbour.
     The goal ``R_m L_m`` turns with the neighbourhood, whose rotation depends on the positions;
@@ -569,16 +582,16 @@ def solve_laplacian(
         cx = x[pm, 0] - mx * inv_n - (r[0, 0] * lx + r[0, 1] * ly + r[0, 2] * lz)
         cy = x[pm, 1] - my * inv_n - (r[1, 0] * lx + r[1, 1] * ly + r[1, 2] * lz)
         cz = x[pm, 2] - mz * inv_n - (r[2, 0] * lx + r[2, 1] * ly + r[2, 2] * lz)
-        dx = xpbd_delta_lambda(cx, lam[m, 0], gradient_norm, alpha_tilde)
-        dy = xpbd_delta_lambda(cy, lam[m, 1], gradient_norm, alpha_tilde)
-        dz = xpbd_delta_lambda(cz, lam[m, 2], gradient_norm, alpha_tilde)
-        lam[m, 0] += dx
-        lam[m, 1] += dy
-        lam[m, 2] += dz
+        dx = xpbd_delta_lambda(cx, lam[index, 0], gradient_norm, alpha_tilde)
+        dy = xpbd_delta_lambda(cy, lam[index, 1], gradient_norm, alpha_tilde)
+        dz = xpbd_delta_lambda(cz, lam[index, 2], gradient_norm, alpha_tilde)
+        lam[index, 0] += dx
+        lam[index, 1] += dy
+        lam[index, 2] += dz
         ox = oy = oz = 0.0
         gx = gy = gz = 0.0
         if not pinned:
-            frame = laplacian_frames[m]
+            frame = laplacian_frames[index]
             sx, sy, sz = frame[0], frame[1], frame[2]
             tx = sy * dz - sz * dy
             ty = sz * dx - sx * dz

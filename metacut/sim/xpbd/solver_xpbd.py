@@ -66,7 +66,7 @@ class SolverXPBD:
         self._contact_tools = np.empty(points, dtype=np.int64)
         self._contact_normals = np.zeros((points, 3))
         self._contact_depths = np.empty(points)
-        self._f = np.empty((SOLVER_PARTS, 3, 3))
+        self._f = np.empty((SOLVER_PARTS, 4, 3, 3))
         self._shell_sums = np.empty((model.shell_count, 22))
         self._laplacian_frames = np.empty((spheres, 12))
         self._global_partial = np.empty(SOLVER_PARTS)
