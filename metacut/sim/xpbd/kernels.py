@@ -433,7 +433,7 @@ def solve_global_volume(
         gradient_norm += w[p] * (gradient[p, 0] ** 2 + gradient[p, 1] ** 2 + gradient[p, 2] ** 2)
     dl = xpbd_delta_lambda(c_value, lam[0], gradient_norm, compliance * inv_h2)
     lam[0] += dl
-    for p in prange(x.shape[0]):
+    for p in range(x.shape[0]):
         for a in range(3):
             x[p, a] += w[p] * gradient[p, a] * dl
 
