@@ -12,12 +12,15 @@ import numbers
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
 
 from metacut.errors import MeshError
 from metacut.io.validate import require_finite, validate_surface
+
+if TYPE_CHECKING:
+    import trimesh
 
 SUPPORTED_FORMATS = {".obj": "obj", ".ply": "ply", ".stl": "stl", ".off": "off"}
 """File extension (lower case) -> trimesh file type."""
@@ -148,6 +151,8 @@ def _read_triangles(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | No
         )
     if not path.is_file():
         raise MeshError(f"{path}: no such file; check the path")
+    import trimesh  # here, not at module level: importing it takes 0.4 s a simulation never needs
+
     try:
         scene = trimesh.load_scene(
             path, file_type=file_type, process=False, **_READER_OPTIONS.get(file_type, {})
