@@ -2,9 +2,13 @@
 
 A vertical ray (+z) from each point crosses a closed surface an odd number of times iff the point
 is inside. Triangles are bucketed on an xy grid by their bounding boxes, so a point tests only the
-few triangles above or below it. For random sample points a ray through an edge or vertex has
-probability zero; for the sample sets metacut draws (jittered grids, seeded) this matches the
-winding-number test everywhere except inside self-intersecting folds.
+few triangles above or below it. A ray through a projected edge or vertex (a point on a symmetry
+plane of a mesh, or above a grid of vertices) is counted once, not twice or never: each triangle
+is taken counter-clockwise in the xy projection, and a point on one of its edges belongs to it
+only if that edge runs up (or, if level, to the left), the top-left rule of rasterisers. The two
+triangles that share an edge run it in opposite directions, so exactly one of them owns it, and
+the triangles around a vertex own it once. This matches the winding-number test everywhere except
+inside self-intersecting folds.
 """
 
 from __future__ import annotations
@@ -69,6 +73,13 @@ def _bucket_triangles(
     return start, face[order].astype(np.int64)
 
 
+@njit(cache=True, inline="always")
+def _owns(edge_value, dx, dy):
+    """The point is inside the edge of a counter-clockwise triangle: strictly, or on it when the
+    edge (direction dx, dy) runs up, or level and to the left (top-left rule)."""
+    return edge_value > 0.0 or (edge_value == 0.0 and (dy > 0.0 or (dy == 0.0 and dx < 0.0)))
+
+
 @njit(cache=True)
 def _parity(vertices, faces, cell_start, cell_faces, lower, cell_size, shape, points):
     out = np.zeros(points.shape[0], dtype=np.bool_)
@@ -89,8 +100,15 @@ def _parity(vertices, faces, cell_start, cell_faces, lower, cell_size, shape, po
             w0 = x1 * y2 - x2 * y1
             w1 = x2 * y0 - x0 * y2
             w2 = x0 * y1 - x1 * y0
-            if (w0 > 0.0 and w1 > 0.0 and w2 > 0.0) or (w0 < 0.0 and w1 < 0.0 and w2 < 0.0):
-                total = w0 + w1 + w2
+            total = w0 + w1 + w2
+            if total == 0.0:
+                continue
+            flip = -1.0 if total < 0.0 else 1.0
+            if (
+                _owns(flip * w0, flip * (x2 - x1), flip * (y2 - y1))
+                and _owns(flip * w1, flip * (x0 - x2), flip * (y0 - y2))
+                and _owns(flip * w2, flip * (x1 - x0), flip * (y1 - y0))
+            ):
                 z = (w0 * vertices[a0, 2] + w1 * vertices[a1, 2] + w2 * vertices[a2, 2]) / total
                 if z > pz:
                     crossings += 1
