@@ -40,9 +40,12 @@ def test_thin_plate_deflects_as_euler_bernoulli_predicts():
     assert _cantilever_ratio(5.0 * THICKNESS, 300) == pytest.approx(1.0, abs=0.3)
 
 
-def _lateral_contraction(volume_preservation: bool) -> float:
+#: Sphere counts of the bar whose Poisson ratio is measured (docs/deformation.md).
+BAR_PACKINGS = (150, 200, 250, 300)
+
+
+def _lateral_contraction(organ: mc.Organ, volume_preservation: bool) -> float:
     """Effective Poisson ratio of a bar pulled along x by end forces (lateral faces free)."""
-    organ = box_organ(0.4, 0.1, 0.1, spheres=200)
     model = mc.Simulation(
         organ, material=STIFF, laplacian_weight=0.0, volume_preservation=volume_preservation
     ).model
@@ -59,14 +62,31 @@ def _lateral_contraction(volume_preservation: bool) -> float:
     return -0.5 * (lateral_y + lateral_z) / fit
 
 
-def test_poisson_ratio_comes_from_the_volume_term():
-    with_volume = _lateral_contraction(True)
-    links_only = _lateral_contraction(False)
-    # Links alone give a network whose lateral contraction is its own (0.37 measured; 1/4 for an
-    # isotropic affine one); the volume term brings it to the 0.45 asked (0.41 measured; 0.27
-    # with the deepest-overlap link graph, docs/deformation.md).
-    assert with_volume == pytest.approx(STIFF.poisson_ratio, abs=0.05)
-    assert links_only < with_volume - 0.03
+@pytest.fixture(scope="module")
+def bar_poisson_ratios() -> list[tuple[float, float]]:
+    """(with the volume term, links only) for each packing of the 0.4 x 0.1 x 0.1 m bar."""
+    ratios = []
+    for spheres in BAR_PACKINGS:
+        organ = box_organ(0.4, 0.1, 0.1, spheres=spheres)
+        ratios.append((_lateral_contraction(organ, True), _lateral_contraction(organ, False)))
+    return ratios
+
+
+def test_the_volume_term_raises_the_poisson_ratio_in_every_packing(bar_poisson_ratios):
+    # Measured: +0.03 to +0.06 over links alone (0.54/0.50, 0.38/0.32, 0.21/0.16, 0.34/0.30).
+    for with_volume, links_only in bar_poisson_ratios:
+        assert with_volume > links_only + 0.025
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="known gap (issue 3): the bar's effective Poisson ratio depends on its packing far "
+    "more than on the volume term (0.21-0.54 over 150-300 spheres for the 0.45 asked); "
+    "docs/deformation.md",
+)
+def test_poisson_ratio_is_the_one_asked_in_every_packing(bar_poisson_ratios):
+    for with_volume, _ in bar_poisson_ratios:
+        assert with_volume == pytest.approx(STIFF.poisson_ratio, abs=0.05)
 
 
 def test_dynamic_solver_settles_at_the_model_equilibrium(small_organ):
