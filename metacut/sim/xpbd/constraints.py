@@ -74,6 +74,12 @@ def quaternion_to_matrix(q: np.ndarray, out: np.ndarray) -> None:
     out[2, 2] = 1.0 - 2.0 * (x * x + y * y)
 
 
+@njit(cache=True, inline="always")
+def _row_dot(a: np.ndarray, r: np.ndarray, i: int, j: int) -> float:
+    """``(a R^T)_ij``: row i of a dotted with row j of R."""
+    return a[i, 0] * r[j, 0] + a[i, 1] * r[j, 1] + a[i, 2] * r[j, 2]
+
+
 @njit(cache=True)
 def extract_rotation(a: np.ndarray, q: np.ndarray, r: np.ndarray, iterations: int) -> None:
     """Rotation part of ``a`` (3x3), refined in place from the warm start ``q`` (w, x, y, z).
@@ -100,33 +106,12 @@ def extract_rotation(a: np.ndarray, q: np.ndarray, r: np.ndarray, iterations: in
             ox += ry * az - rz * ay
             oy += rz * ax - rx * az
             oz += rx * ay - ry * ax
-        s00 = a[0, 0] * r[0, 0] + a[0, 1] * r[0, 1] + a[0, 2] * r[0, 2]
-        s11 = a[1, 0] * r[1, 0] + a[1, 1] * r[1, 1] + a[1, 2] * r[1, 2]
-        s22 = a[2, 0] * r[2, 0] + a[2, 1] * r[2, 1] + a[2, 2] * r[2, 2]
-        s01 = 0.5 * (
-            a[0, 0] * r[1, 0]
-            + a[0, 1] * r[1, 1]
-            + a[0, 2] * r[1, 2]
-            + a[1, 0] * r[0, 0]
-            + a[1, 1] * r[0, 1]
-            + a[1, 2] * r[0, 2]
-        )
-        s02 = 0.5 * (
-            a[0, 0] * r[2, 0]
-            + a[0, 1] * r[2, 1]
-            + a[0, 2] * r[2, 2]
-            + a[2, 0] * r[0, 0]
-            + a[2, 1] * r[0, 1]
-            + a[2, 2] * r[0, 2]
-        )
-        s12 = 0.5 * (
-            a[1, 0] * r[2, 0]
-            + a[1, 1] * r[2, 1]
-            + a[1, 2] * r[2, 2]
-            + a[2, 0] * r[1, 0]
-            + a[2, 1] * r[1, 1]
-            + a[2, 2] * r[1, 2]
-        )
+        s00 = _row_dot(a, r, 0, 0)
+        s11 = _row_dot(a, r, 1, 1)
+        s22 = _row_dot(a, r, 2, 2)
+        s01 = 0.5 * (_row_dot(a, r, 0, 1) + _row_dot(a, r, 1, 0))
+        s02 = 0.5 * (_row_dot(a, r, 0, 2) + _row_dot(a, r, 2, 0))
+        s12 = 0.5 * (_row_dot(a, r, 1, 2) + _row_dot(a, r, 2, 1))
         trace = s00 + s11 + s22
         h00, h11, h22 = trace - s00, trace - s11, trace - s22
         tiny = 1e-6 * trace * trace
