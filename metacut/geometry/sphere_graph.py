@@ -1,21 +1,27 @@
-"""The link graph between spheres: capped overlap links that keep each shell connected.
+"""The link graph between spheres: capped overlap links, spread over directions, that keep each
+shell connected.
 
 Link rule (Pan eq. 5 with a connectivity guarantee, algorithms.md Sect. 1.6):
 1. candidate pairs are the overlapping pairs (``|c_i - c_j| < r_i + r_j``) plus, so that no sphere is
    isolated, each sphere's few nearest spheres by surface gap; only pairs within one shell;
-2. a spanning forest (Kruskal, first among pairs whose ends are under the cap, then any pair still
+2. each sphere ranks its overlaps: first the widest (largest *span* ``|c_i - c_j| / (r_i + r_j)``),
+   then, repeatedly, the one that maximises ``span * ((1 - cos theta) / 2)^DIRECTION_SPREAD``,
+   ``theta`` being its angle to the nearest direction already ranked; a pair's rank is the better
+   of its two ends' ranks;
+3. a spanning forest (Kruskal, first among pairs whose ends are under the cap, then any pair still
    needed) makes every shell one connected component;
-3. each sphere is then filled up to ``max_links`` with its remaining overlaps, a pair being added
+4. each sphere is then filled up to ``max_links`` with its remaining overlaps, a pair being added
    only while both ends are under the cap.
 
-Both passes take overlapping pairs in order of their *span* ``|c_i - c_j| / (r_i + r_j)``, widest
-first (then the non-overlapping ones, smallest gap first). Where spheres nest deeply (the ball
-volume 20-40x the organ's), the deepest overlaps are nearly coincident pairs: a graph built from
-them reaches only a sphere's own neighbourhood, and the point network built on it softens as the
-packing densifies. Against finite elements on the free organ (``tests/reference/fe_free.py``,
-9 links per sphere), deepest-first read 0.77x (SOFA liver, 250 spheres) to 1.64x (default
-organ, 500) of the FE's bending; widest-first 0.76x to 0.95x (0.86x to 1.12x at the builder's
-cap of 8), and the dense default organ's shape error fell from 0.82 to 0.38 (0.44 at 8)
+Passes 3 and 4 take overlapping pairs by rank (then by span, widest first), then the
+non-overlapping ones, smallest gap first. Where spheres nest deeply (the ball volume 20-40x the
+organ's), the deepest overlaps are nearly coincident pairs: a graph built from them reaches only a
+sphere's own neighbourhood, and the point network built on it softens as the packing densifies.
+Widest-first links reach further but bunch along a sheet's or a lobe's long direction; ranking by
+direction spread gives every sphere links all round at the same link count. Against finite
+elements on the dense default organ (500 spheres, free bending, ``tests/reference/fe_free.py``),
+the surface's relative L2 error went 0.82 (deepest first) -> 0.44 (widest first) -> 0.32 (spread),
+clamped 0.57 -> 0.50 -> 0.44; on the SOFA liver clamped 0.22 -> 0.24 -> 0.20
 (docs/deformation.md).
 """
 
@@ -26,6 +32,10 @@ from numba import njit
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
+
+#: Exponent of the direction-spread factor in the overlap ranking (module docstring). Measured
+#: 3, 6, 12, 24 and 50 (docs/deformation.md): 12 and above read alike; 24 was the best.
+DIRECTION_SPREAD = 24.0
 
 
 def candidate_pairs(
@@ -122,11 +132,61 @@ def build_links(
     pairs, depth = candidate_pairs(centers, radii, shells)
     reach = radii[pairs[:, 0]] + radii[pairs[:, 1]]
     span = 1.0 - depth / reach  # |c_i - c_j| / (r_i + r_j): < 1 for an overlapping pair
-    order = np.lexsort((pairs[:, 1], pairs[:, 0], np.where(depth > 0.0, -span, span))).astype(
-        np.int64
-    )
+    rank = _spread_ranks(pairs, depth, span, centers, 3 * max_links)
+    order = np.lexsort(
+        (pairs[:, 1], pairs[:, 0], np.where(depth > 0.0, -span, span), rank, depth <= 0.0)
+    ).astype(np.int64)
     chosen = _capped_links(pairs, depth, order, len(radii), max_links)
     return _bridge_components(centers, radii, shells, pairs[chosen])
+
+
+def _spread_ranks(
+    pairs: np.ndarray, depth: np.ndarray, span: np.ndarray, centers: np.ndarray, picks: int
+) -> np.ndarray:
+    """(P,) int64 rank of each pair among its ends' overlaps, spread over directions (the better
+    of the two ends'; ``picks`` for overlaps ranked at neither end and for non-overlapping pairs)."""
+    overlapping = np.flatnonzero(depth > 0.0)
+    ends = np.concatenate([pairs[overlapping, 0], pairs[overlapping, 1]])
+    others = np.concatenate([pairs[overlapping, 1], pairs[overlapping, 0]])
+    incident = np.concatenate([overlapping, overlapping])
+    by_sphere = np.argsort(ends, kind="stable")
+    offsets = np.searchsorted(ends[by_sphere], np.arange(len(centers) + 1))
+    return _spread_ranks_kernel(
+        offsets.astype(np.int64),
+        incident[by_sphere].astype(np.int64),
+        others[by_sphere].astype(np.int64),
+        span,
+        centers,
+        picks,
+        DIRECTION_SPREAD,
+    )
+
+
+@njit(cache=True)
+def _spread_ranks_kernel(offsets, incident, others, span, centers, picks, spread):
+    rank = np.full(len(span), picks, dtype=np.int64)
+    for i in range(len(offsets) - 1):
+        start, count = offsets[i], offsets[i + 1] - offsets[i]
+        directions = np.empty((count, 3))
+        for k in range(count):
+            d = centers[others[start + k]] - centers[i]
+            directions[k] = d / max(np.sqrt(d @ d), 1e-300)
+        nearest_cos = np.full(count, -1.0)
+        taken = np.zeros(count, dtype=np.bool_)
+        for r in range(min(count, picks)):
+            best, best_score = -1, -1.0
+            for k in range(count):
+                if taken[k]:
+                    continue
+                score = span[incident[start + k]] * (0.5 * (1.0 - nearest_cos[k])) ** spread
+                if score > best_score:
+                    best, best_score = k, score
+            taken[best] = True
+            e = incident[start + best]
+            rank[e] = min(rank[e], r)
+            for k in range(count):
+                nearest_cos[k] = max(nearest_cos[k], directions[k] @ directions[best])
+    return rank
 
 
 def _bridge_components(
