@@ -45,8 +45,11 @@ so compare a model with it at reduced gravity (or scale the model's small-load s
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import numpy as np
 import scipy.sparse as sp
@@ -74,6 +77,23 @@ _CHUNK = 4096
 # --------------------------------------------------------------------------------------------
 # Meshing
 # --------------------------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def _stdout_to_stderr() -> Iterator[None]:
+    """Send what C code writes to file descriptor 1 to stderr instead.
+
+    The ``tetgen`` wrapper prints "parsing switches" and "success" whatever TetGen's quiet switch
+    says, which would corrupt the one JSON object a ``bench/*.py --json`` prints."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        os.dup2(2, 1)
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
 
 
 def tetrahedralize(
@@ -138,7 +158,8 @@ def tetrahedralize(
     max_volume = target_edge**3 / (6.0 * np.sqrt(2.0))
     switches = f"pq{radius_edge_ratio:g}a{max_volume:.6e}{'Y' if keep_surface else ''}Q"
     mesher = tetgen.TetGen(vertices, faces.astype(np.int32))
-    nodes, elements, *_ = mesher.tetrahedralize(switches=switches)
+    with _stdout_to_stderr():
+        nodes, elements, *_ = mesher.tetrahedralize(switches=switches)
     points = np.asarray(nodes, dtype=np.float64)
     tets = np.asarray(elements, dtype=np.int64)
     tets = _orient_positive(points, tets)
