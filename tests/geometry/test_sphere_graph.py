@@ -40,7 +40,7 @@ def test_one_component_per_shell_and_no_link_across_shells():
     assert np.all(shells[links[:, 0]] == shells[links[:, 1]])
 
 
-def test_dense_cluster_respects_the_cap_and_prefers_wide_overlaps():
+def test_dense_cluster_respects_the_cap_and_spreads_each_spheres_links_all_round():
     rng = np.random.default_rng(0)
     centers = rng.random((200, 3))
     radii = np.full(200, 0.3)  # every sphere overlaps dozens of others
@@ -51,8 +51,16 @@ def test_dense_cluster_respects_the_cap_and_prefers_wide_overlaps():
     assert component_count(links, 200) == 1
     linked = np.linalg.norm(centers[links[:, 0]] - centers[links[:, 1]], axis=1)
     assert linked.max() < 0.6  # every link is an overlap (r_i + r_j = 0.6)
-    # Widest first: the linked pairs are far longer than overlapping pairs on average (0.42).
-    assert linked.mean() > 0.55
+    # Spread over directions: for the spheres away from the cube's faces, the mean of a sphere's
+    # unit link directions is short. Measured 0.26 (widest first, the rule before: 0.50; nine
+    # random directions: about 1/3).
+    directions = (centers[links[:, 1]] - centers[links[:, 0]]) / linked[:, None]
+    resultant = np.zeros((200, 3))
+    np.add.at(resultant, links[:, 0], directions)
+    np.add.at(resultant, links[:, 1], -directions)
+    inner = np.all((centers > 0.3) & (centers < 0.7), axis=1)
+    spread = np.linalg.norm(resultant[inner], axis=1) / degree[inner]
+    assert spread.mean() < 0.33
 
 
 def test_csr_and_laplacian_of_a_square():

@@ -30,7 +30,7 @@ def _cantilever_ratio(width: float, spheres: int) -> float:
 
 
 def test_cantilever_beam_deflects_as_euler_bernoulli_predicts():
-    # Square 1 m x 10 cm beam, sag/L = 5 %: measured 0.78 (docs/deformation.md).
+    # Square 1 m x 10 cm beam, sag/L = 5 %: measured 0.99 (docs/deformation.md).
     assert _cantilever_ratio(THICKNESS, 200) == pytest.approx(1.0, abs=0.3)
 
 
@@ -73,16 +73,15 @@ def bar_poisson_ratios() -> list[tuple[float, float]]:
 
 
 def test_the_volume_term_raises_the_poisson_ratio_in_every_packing(bar_poisson_ratios):
-    # Measured: +0.03 to +0.06 over links alone (0.54/0.50, 0.38/0.32, 0.21/0.16, 0.34/0.30).
+    # Measured: +0.04 to +0.10 over links alone (0.29/0.18, 0.33/0.29, 0.28/0.22, 0.26/0.19).
     for with_volume, links_only in bar_poisson_ratios:
         assert with_volume > links_only + 0.025
 
 
 @pytest.mark.xfail(
     strict=True,
-    reason="known gap (issue 3): the bar's effective Poisson ratio depends on its packing far "
-    "more than on the volume term (0.21-0.54 over 150-300 spheres for the 0.45 asked); "
-    "docs/deformation.md",
+    reason="known gap (issue 3): the bar's effective Poisson ratio is 0.26-0.33 over 150-300 "
+    "spheres for the 0.45 asked; the volume term adds only 0.04-0.10; docs/deformation.md",
 )
 def test_poisson_ratio_is_the_one_asked_in_every_packing(bar_poisson_ratios):
     for with_volume, _ in bar_poisson_ratios:

@@ -26,22 +26,22 @@ def sofa_liver(shared_data) -> mc.Organ:
 
 
 def test_sofa_liver_sag_matches_finite_elements(sofa_liver):
-    """Measured: relative L2 0.239 (equilibrium) and 0.250 (XPBD, 4 x 2), magnitude 1.10 and
-    1.11 of the FE's; ``python bench/fe_compare.py`` prints them."""
+    """Measured: relative L2 0.197 (equilibrium) and 0.205 (XPBD, 4 x 2), magnitude 0.97 and
+    0.99 of the FE's; ``python bench/fe_compare.py`` prints them."""
     result = compare_with_fe(sofa_liver, TISSUE, frames=180)
-    assert result["oracle_rel_l2"] < 0.3
-    assert result["xpbd_rel_l2"] < 0.3
+    assert result["oracle_rel_l2"] < 0.25
+    assert result["xpbd_rel_l2"] < 0.25
     assert 0.8 < result["oracle_ratio"] < 1.25
     assert 0.8 < result["xpbd_ratio"] < 1.25
 
 
 def test_free_sofa_liver_bends_as_finite_elements_do(sofa_liver):
     """No clamp: the free liver under a self-equilibrated bending load. Measured: magnitude
-    0.93 of the FE's, relative L2 0.24 after removing each rigid part (the shape error is the
+    0.89 of the FE's, relative L2 0.22 after removing each rigid part (the shape error is the
     network's anisotropy and the skinning, as in the clamped sag)."""
     result = compare_free_bending(sofa_liver, TISSUE)
     assert 0.75 < result["ratio"] < 1.25
-    assert result["rel_l2"] < 0.4
+    assert result["rel_l2"] < 0.3
 
 
 @pytest.mark.xfail(
