@@ -47,7 +47,8 @@ def test_free_sofa_liver_bends_as_finite_elements_do(sofa_liver):
 @pytest.mark.xfail(
     strict=True,
     reason="known gap (issue 3): with 500 spheres the default organ's surface misses the clamped "
-    "FE sag by 0.50 relative L2 (XPBD 0.56; 0.44 without a clamp); docs/deformation.md",
+    "FE sag by 0.44 relative L2 (XPBD 0.46; 0.32 without a clamp; skinning the exact FE field "
+    "already misses by 0.26); docs/deformation.md",
 )
 def test_default_organ_sag_matches_finite_elements():
     organ = mc.default_organ(spheres=500)
