@@ -48,7 +48,7 @@ def test_free_sofa_liver_bends_as_finite_elements_do(sofa_liver):
     strict=True,
     reason="known gap (issue 3): with 500 spheres the default organ's surface misses the clamped "
     "FE sag by 0.44 relative L2 (XPBD 0.46; 0.32 without a clamp; skinning the exact FE field "
-    "already misses by 0.26); docs/deformation.md",
+    "already misses by 0.25); docs/deformation.md",
 )
 def test_default_organ_sag_matches_finite_elements():
     organ = mc.default_organ(spheres=500)
