@@ -44,14 +44,27 @@ def test_free_sofa_liver_bends_as_finite_elements_do(sofa_liver):
     assert result["rel_l2"] < 0.3
 
 
+@pytest.fixture(scope="module")
+def default_organ() -> mc.Organ:
+    return mc.default_organ(spheres=500)
+
+
+def test_free_default_organ_bends_as_finite_elements_do(default_organ):
+    """No clamp, P1 (P2 reads the same to 0.01). Measured: relative L2 0.32, magnitude 0.95 of
+    the FE's (with the links taken widest first, before they were spread over directions: 0.46,
+    1.15)."""
+    result = compare_free_bending(default_organ, TISSUE, order=1)
+    assert 0.75 < result["ratio"] < 1.25
+    assert result["rel_l2"] < 0.4
+
+
 @pytest.mark.xfail(
     strict=True,
     reason="known gap (issue 3): with 500 spheres the default organ's surface misses the clamped "
     "FE sag by 0.44 relative L2 (XPBD 0.46; 0.32 without a clamp; skinning the exact FE field "
     "already misses by 0.25); docs/deformation.md",
 )
-def test_default_organ_sag_matches_finite_elements():
-    organ = mc.default_organ(spheres=500)
-    result = compare_with_fe(organ, TISSUE, order=1, frames=180)
+def test_default_organ_sag_matches_finite_elements(default_organ):
+    result = compare_with_fe(default_organ, TISSUE, order=1, frames=180)
     assert result["oracle_rel_l2"] < 0.3
     assert result["xpbd_rel_l2"] < 0.3
