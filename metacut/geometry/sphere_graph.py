@@ -133,9 +133,7 @@ def build_links(
     reach = radii[pairs[:, 0]] + radii[pairs[:, 1]]
     span = 1.0 - depth / reach  # |c_i - c_j| / (r_i + r_j): < 1 for an overlapping pair
     rank = _spread_ranks(pairs, depth, span, centers, 3 * max_links)
-    order = np.lexsort(
-        (pairs[:, 1], pairs[:, 0], np.where(depth > 0.0, -span, span), rank, depth <= 0.0)
-    ).astype(np.int64)
+    order = np.lexsort((pairs[:, 1], pairs[:, 0], np.where(depth > 0.0, -span, span), rank))
     chosen = _capped_links(pairs, depth, order, len(radii), max_links)
     return _bridge_components(centers, radii, shells, pairs[chosen])
 
@@ -152,13 +150,7 @@ def _spread_ranks(
     by_sphere = np.argsort(ends, kind="stable")
     offsets = np.searchsorted(ends[by_sphere], np.arange(len(centers) + 1))
     return _spread_ranks_kernel(
-        offsets.astype(np.int64),
-        incident[by_sphere].astype(np.int64),
-        others[by_sphere].astype(np.int64),
-        span,
-        centers,
-        picks,
-        DIRECTION_SPREAD,
+        offsets, incident[by_sphere], others[by_sphere], span, centers, picks, DIRECTION_SPREAD
     )
 
 
