@@ -78,6 +78,11 @@ def solve_links(x, x_start, w, link_points, link_work, gamma, first, start, stop
     damping time beta, ``dlambda = (-C - alpha~ lambda - gamma n . (dx_p - dx_q)) / ((1 +
     gamma) w_sum + alpha~)``, with ``n . (dx_p - dx_q) = n . (x_p - x_q) - |s|`` for the start
     difference ``s``; rigid motion is not damped.
+
+    A link that has turned by more than 60 degrees within the substep (``n . n_now < 1/2``: a
+    short link of a small sphere moving fast) is corrected along its current direction instead.
+    Along the start direction such a correction shrinks C by only ``n . n_now`` of what it
+    should, and for a link turned past 90 degrees it grows C, which the next sweeps feed back.
     """
     for e in range(start, stop):
         inverse_denominator = link_work[e, LINK_INVERSE]
@@ -110,6 +115,10 @@ def solve_links(x, x_start, w, link_points, link_work, gamma, first, start, stop
         dz = x[p, 2] - x[q, 2]
         d = np.sqrt(dx * dx + dy * dy + dz * dz)
         rate = dx * nx + dy * ny + dz * nz - start_length
+        if dx * nx + dy * ny + dz * nz < 0.5 * d:
+            nx = dx / d
+            ny = dy / d
+            nz = dz / d
         dl = (
             link_work[e, LINK_REST] - d - link_work[e, LINK_ALPHA] * lam - gamma * rate
         ) * inverse_denominator
