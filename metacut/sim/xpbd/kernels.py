@@ -114,8 +114,9 @@ def solve_links(x, x_start, w, link_points, link_work, gamma, first, start, stop
         dy = x[p, 1] - x[q, 1]
         dz = x[p, 2] - x[q, 2]
         d = np.sqrt(dx * dx + dy * dy + dz * dz)
-        rate = dx * nx + dy * ny + dz * nz - start_length
-        if dx * nx + dy * ny + dz * nz < 0.5 * d:
+        along = dx * nx + dy * ny + dz * nz
+        rate = along - start_length
+        if along < 0.5 * d:
             nx = dx / d
             ny = dy / d
             nz = dz / d
