@@ -11,10 +11,10 @@ REST = 1e-4
 """m: the length of a small sphere's own links."""
 
 
-def _sweep(start: np.ndarray, now: np.ndarray, masses: tuple[float, float]) -> np.ndarray:
+def _sweep(start: np.ndarray, now: np.ndarray, masses: np.ndarray) -> np.ndarray:
     """Positions (2, 3) m after the first sweep of a substep over one hard, undamped link of
     rest length ``REST`` between two points that were at ``start`` and are now at ``now``."""
-    w = 1.0 / np.asarray(masses, dtype=np.float64)
+    w = 1.0 / masses
     links = np.array([[0, 1]], dtype=np.int64)
     work = np.zeros((1, 8))
     kernels.link_frame_start(w, links, np.array([REST]), np.array([0.0]), 1.0, 0.0, work)
@@ -34,7 +34,7 @@ def test_a_turned_stretched_link_is_corrected_toward_its_rest_length(turn_degree
     angle = np.radians(turn_degrees)
     now = np.array([[0.0, 0.0, 0.0], [2.0 * REST * np.cos(angle), 2.0 * REST * np.sin(angle), 0.0]])
     masses = np.array([1e-6, 3e-6])
-    x = _sweep(start, now, masses=(masses[0], masses[1]))
+    x = _sweep(start, now, masses)
     length = float(np.linalg.norm(x[1] - x[0]))
     expected = REST * np.sqrt(5.0 - 4.0 * np.cos(angle)) if turn_degrees <= 60.0 else REST
     assert length == pytest.approx(expected, rel=1e-12)
