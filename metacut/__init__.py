@@ -28,6 +28,7 @@ from metacut.model.organ import Organ, load_organ
 from metacut.version import __version__
 
 __all__ = [
+    "Balls",
     "Box",
     "BuildError",
     "BuildParameters",
@@ -53,11 +54,15 @@ def default_organ(*, spheres: int = 500, seed: int = 0, quiet: bool = True) -> O
     return build_organ(None, spheres=spheres, seed=seed, quiet=quiet)
 
 
-_LAZY = {"Simulation": "metacut.simulation", "Box": "metacut.simulation"}
+_LAZY = {
+    "Simulation": "metacut.simulation",
+    "Box": "metacut.geometry.regions",
+    "Balls": "metacut.geometry.regions",
+}
 
 
 def __getattr__(name: str) -> Any:
-    """Simulation and Box load on first use (they bring numba kernels)."""
+    """Simulation (numba kernels) and the pin regions load on first use."""
     if name in _LAZY:
         import importlib
 

@@ -10,11 +10,12 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import replace
 
 import numpy as np
 
 from metacut.errors import SimulationError
+from metacut.geometry.regions import Balls, Box, held_fractions
 from metacut.model.body import BodyModel, build_body
 from metacut.model.control import Control, ToolKind
 from metacut.model.material import Material
@@ -31,6 +32,10 @@ from metacut.sim.xpbd.solver_xpbd import SolverXPBD
 
 #: A point faster than this (m/s) means the state exploded.
 SPEED_LIMIT = 50.0
+
+#: A link crossing into a hard pin's region keeps at least this fraction of its compliance
+#: (its free part may be short; measured on six organs, docs/deformation.md).
+HELD_LINK_FLOOR = 0.5
 
 
 def _vector(name: str, value: Sequence[float] | np.ndarray) -> np.ndarray:
@@ -60,33 +65,20 @@ def _positive(name: str, value: float, unit: str, *, allow_zero: bool = False) -
     return float(value)
 
 
-@dataclass(frozen=True)
-class Box:
-    """Axis-aligned box, m: ``lower`` and ``upper`` corners (3,)."""
-
-    lower: Sequence[float]
-    upper: Sequence[float]
-
-    def __post_init__(self) -> None:
-        lower = _vector("Box lower", self.lower)
-        upper = _vector("Box upper", self.upper)
-        if (upper < lower).any():
-            raise SimulationError(f"Box upper {upper.tolist()} is below lower {lower.tolist()}")
-        object.__setattr__(self, "lower", lower)
-        object.__setattr__(self, "upper", upper)
-
-    def contains(self, points: np.ndarray) -> np.ndarray:
-        """(N,) bool: points (N, 3) inside or on the box."""
-        return np.all((points >= self.lower) & (points <= self.upper), axis=1)
-
-
 class Pin:
     """Material points held at targets (rest positions plus an offset that may move)."""
 
-    def __init__(self, sim: Simulation, points: np.ndarray, compliance: float) -> None:
+    def __init__(
+        self,
+        sim: Simulation,
+        points: np.ndarray,
+        compliance: float,
+        region: Box | Balls | None = None,
+    ) -> None:
         self._sim = sim
         self.points = points
         self.compliance = compliance
+        self.region = region
         self.offset = np.zeros(3)
 
     def move_by(self, offset: Sequence[float]) -> None:
@@ -205,12 +197,13 @@ class Simulation:
         self.organ = organ
         self.material = Material() if material is None else material
         self.frame_dt = _positive("frame_dt", frame_dt, "s")
-        self.model: BodyModel = build_body(
+        self._unpinned_model = build_body(
             organ,
             self.material,
             laplacian_weight=laplacian_weight,
             volume_preservation=volume_preservation,
         )
+        self.model: BodyModel = self._unpinned_model
         self.solver = SolverXPBD(
             self.model,
             substeps=substeps,
@@ -286,8 +279,13 @@ class Simulation:
         of the given ``spheres`` (indices into the organ's spheres), or the given material
         ``points`` (indices into ``point_positions()``). Exactly one of the three.
 
+        A hard pin by region holds the material in it, not only its points: a link from a held
+        point to a free one is rigid over the part that lies in the region, so its compliance
+        is that of its free part (at least ``HELD_LINK_FLOOR`` of it). Without this the model
+        hangs from a soft layer as thick as its point spacing (docs/deformation.md).
+
         Args:
-            region: axis-aligned box, m.
+            region: axis-aligned ``Box`` or union of ``Balls``, m.
             spheres: sphere indices.
             points: material point indices.
             compliance: 0 for a hard pin, else m/N of a soft attachment (1 / stiffness).
@@ -313,20 +311,21 @@ class Simulation:
                 )
             points = np.flatnonzero(np.isin(self.model.point_spheres, chosen))
         else:
-            if not isinstance(region, Box):
+            if not isinstance(region, (Box, Balls)):
                 raise SimulationError(
-                    f"pin region must be a metacut.Box, got {type(region).__name__}"
+                    f"pin region must be a metacut.Box or metacut.Balls, got "
+                    f"{type(region).__name__}"
                 )
             points = np.flatnonzero(region.contains(self.model.point_rest_positions))
             if points.size == 0:
                 rest = self.model.point_rest_positions
                 raise SimulationError(
-                    f"pin box {region.lower.tolist()}..{region.upper.tolist()} m holds no "
-                    f"material point; the organ's points span "
+                    f"pin region {region} holds no material point; the organ's points span "
                     f"{rest.min(axis=0).round(4).tolist()}..{rest.max(axis=0).round(4).tolist()} m"
                 )
-        pin = Pin(self, points.astype(np.int64), compliance)
+        pin = Pin(self, points.astype(np.int64), compliance, region)
         self.pins.append(pin)
+        self._hold_links()
         self._rebuild_pins()
         return pin
 
@@ -392,6 +391,25 @@ class Simulation:
         self.state.tool_forces = np.zeros((len(self.tools), 3))
         self.state.tool_torques = np.zeros((len(self.tools), 3))
         self.solver.reset()
+
+    def _hold_links(self) -> None:
+        """The model with each link that crosses into a hard pin's region as stiff as its free
+        part (the solver then runs on it)."""
+        base = self._unpinned_model
+        rest, links = base.point_rest_positions, base.link_points
+        scale = np.ones(base.link_count)
+        for pin in self.pins:
+            if pin.region is None or pin.compliance > 0.0:
+                continue
+            held = np.zeros(base.point_count, dtype=bool)
+            held[pin.points] = True
+            crossing = np.flatnonzero(held[links[:, 0]] != held[links[:, 1]])
+            free = 1.0 - held_fractions(
+                pin.region, rest[links[crossing, 0]], rest[links[crossing, 1]]
+            )
+            scale[crossing] = np.minimum(scale[crossing], np.maximum(free, HELD_LINK_FLOOR))
+        self.model = replace(base, link_compliances=base.link_compliances * scale)
+        self.solver.model = self.model
 
     def _rebuild_pins(self) -> None:
         rest = self.model.point_rest_positions

@@ -7,6 +7,7 @@ import pytest
 
 import metacut as mc
 from metacut.errors import SimulationError
+from metacut.simulation import HELD_LINK_FLOOR
 
 
 @pytest.fixture(scope="module")
@@ -49,6 +50,36 @@ def test_pins_by_box_spheres_or_points(organ):
     assert chosen.points.tolist() == [2, 7]
     sim.step()
     assert np.array_equal(sim.point_positions()[[2, 7]], rest[[2, 7]])
+
+
+def test_a_hard_region_pin_holds_the_links_that_cross_into_it(organ):
+    sim = mc.Simulation(organ)
+    unpinned = sim.model.link_compliances.copy()
+    rest = sim.model.point_rest_positions
+    top = rest[:, 1].max()
+    box = mc.Box([-1.0, top - 0.02, -1.0], [1.0, top + 1.0, 1.0])
+    pin = sim.pin(region=box)
+    held = np.zeros(sim.model.point_count, dtype=bool)
+    held[pin.points] = True
+    links = sim.model.link_points
+    crossing = held[links[:, 0]] != held[links[:, 1]]
+    assert 0 < crossing.sum() < len(links)
+    # The free part of each crossing link: measured along it, independently of the pin code.
+    t = (np.arange(1000) + 0.5) / 1000
+    span = rest[links[crossing, 1]] - rest[links[crossing, 0]]
+    heights = rest[links[crossing, 0], 1][:, None] + span[:, 1][:, None] * t[None, :]
+    free = (heights < top - 0.02).mean(axis=1)
+    expected = unpinned[crossing] * np.maximum(free, HELD_LINK_FLOOR)
+    assert sim.model.link_compliances[crossing] == pytest.approx(expected, rel=0.07)
+    assert np.array_equal(sim.model.link_compliances[~crossing], unpinned[~crossing])
+    assert sim.solver.model is sim.model
+    pin.move_by([0.0, 0.01, 0.0])
+    assert sim.model.link_compliances[crossing] == pytest.approx(expected, rel=0.07)
+    # A soft pin, and a pin by points or spheres, hold points, not a region's material.
+    for kwargs in ({"region": box, "compliance": 1e-3}, {"points": pin.points}, {"spheres": [0]}):
+        other = mc.Simulation(organ)
+        other.pin(**kwargs)
+        assert np.array_equal(other.model.link_compliances, unpinned)
 
 
 @pytest.mark.parametrize(

@@ -2,10 +2,11 @@
 
 Both models hang the organ from the same clamped material: the balls of the spheres whose
 centres lie in the top ``band`` fraction of the centres' height. The finite-element nodes
-inside those balls are fixed (TetGen + scikit-fem, :mod:`tests.reference.fe_sag`), and so are
-the sphere model's material points inside them: the held spheres' own points and those of
-overlapping neighbours that lie in the clamped region. (Holding only the held spheres' points
-leaves clamped material free: on the SOFA liver that reads 2.7x too soft.) Gravity is small
+inside those balls are fixed (TetGen + scikit-fem, :mod:`tests.reference.fe_sag`), and the
+sphere model is pinned by the same region (``metacut.Balls``): every material point inside it,
+of the held spheres and of their overlapping neighbours, with the links that cross its boundary
+rigid over their held part. (Holding only the held spheres' points leaves clamped material
+free: on the SOFA liver that read 2.7x too soft.) Gravity is small
 (1 m/s^2 by default), so both stay linear. Compared over the surface vertices: the model's
 exact linearised equilibrium (``oracle``, :mod:`tests.reference.network_static`, no Laplacian
 term) and the dynamic XPBD solver after ``frames`` frames (``xpbd``).
@@ -66,16 +67,18 @@ def compare_with_fe(
             "shape_rel_l2": relative_l2(scale * displacement, reference),
         }
 
+    clamp = mc.Balls(centres[held], radii[held])
     sim = mc.Simulation(organ, material=material, gravity=load, laplacian_weight=0.0)
     rest = sim.model.point_rest_positions
-    fixed = _inside_balls(rest, centres[held], radii[held])
+    fixed = np.zeros(sim.model.point_count, dtype=bool)
+    fixed[sim.pin(region=clamp).points] = True
     sim.set_point_positions(rest + static_displacement(sim.model, fixed, gravity=load))
     oracle = compare(sim.surface_vertices() - surface.vertices)
 
     sim = mc.Simulation(
         organ, material=material, gravity=load, substeps=substeps, iterations=iterations
     )
-    sim.pin(points=np.flatnonzero(fixed))
+    sim.pin(region=clamp)
     sim.step(frames)
     xpbd = compare(sim.surface_vertices() - surface.vertices)
     return {
