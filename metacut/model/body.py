@@ -1,10 +1,10 @@
 """The deformable body the solver advances: material points with extent, links, volume clusters.
 
 Each sphere becomes its centre plus four *extent points* at ``c + a t_k`` (``t_k`` the unit
-vertices of a regular tetrahedron fixed in the world frame, ``a = sqrt(3/4) r``), each of mass
-``m/5``: together they have the second moment of a solid ball, ``(m r^2 / 5) I``, so the medial
-sheet of centres gets the bending stiffness of its real thickness in every direction
-(docs/deformation.md).
+vertices of a regular tetrahedron fixed in the world frame, ``a = sqrt(5/4) r``), each of mass
+``m/5``: together they have the second moment ``(m r^2 / 3) I`` of the slab of thickness ``2r``
+that a sheet of overlapping medial spheres stands for, so the medial sheet of centres gets the
+bending stiffness of its real thickness in every direction (docs/deformation.md).
 
 Stiffness comes from the material (Cauchy-Born, affine strain over an isotropic link network):
 ``k_e = c 15 mu V_e / l_e^2`` for link e of rest length ``l_e`` carrying volume ``V_e``, which
@@ -25,7 +25,7 @@ from metacut.model.organ import Organ
 
 #: Measured factor between the affine link stiffness and the stiffness that reproduces E
 #: (non-affine relaxation of the network softens it); docs/deformation.md gives the fit.
-LINK_STIFFNESS_CALIBRATION = 3.4
+LINK_STIFFNESS_CALIBRATION = 2.9
 
 #: Material points per sphere: the centre and four extent points.
 POINTS_PER_SPHERE = 5
@@ -41,8 +41,11 @@ TETRAHEDRON = np.array([[1.0, 1.0, 1.0], [1.0, -1.0, -1.0], [-1.0, 1.0, -1.0], [
 TETRAHEDRON /= np.sqrt(3.0)
 
 #: Distance of the extent points from the centre in radii: four points of mass m/5 at
-#: distance a have second moment (4/5) m a^2 / 3 per axis = m r^2 / 5 when a^2 = 3 r^2 / 4.
-EXTENT_DISTANCE = float(np.sqrt(0.75))
+#: distance a have second moment (4/5) m a^2 / 3 per axis, which is a slab's m r^2 / 3 (half
+#: thickness r) when a^2 = 5 r^2 / 4. A ball's m r^2 / 5 (a^2 = 3 r^2 / 4) left a sheet's
+#: bending 1.3x too soft against its stretching (docs/deformation.md). The points lie 0.12 r
+#: beyond their own ball, inside the slab its overlapping neighbours fill.
+EXTENT_DISTANCE = float(np.sqrt(1.25))
 
 
 @dataclass(frozen=True, eq=False)
@@ -259,8 +262,9 @@ def _extent_points(
 
     Sphere i owns points ``sphere_points[i]``: its centre and four extent points at
     ``c + a t_k`` with ``t_k`` the unit vertices of a regular tetrahedron and
-    ``a = sqrt(3/4) r``; each point has mass ``m/5``, so the points' second moment is
-    ``(m r^2 / 5) I``, that of a solid ball, in every direction.
+    ``a = sqrt(5/4) r``; each point has mass ``m/5``, so the points' second moment is
+    ``(m r^2 / 3) I``, that of a slab of half thickness r, in every direction. An extent
+    point's contact radius is what its ball reaches beyond it: none, as it lies outside.
     """
     count = len(radii) * POINTS_PER_SPHERE
     offsets = TETRAHEDRON[None, :, :] * (EXTENT_DISTANCE * radii)[:, None, None]
@@ -270,7 +274,8 @@ def _extent_points(
     )
     contact = np.empty(count)
     contact[sphere_points] = np.concatenate(
-        [radii[:, None], np.repeat(((1.0 - EXTENT_DISTANCE) * radii)[:, None], 4, axis=1)], axis=1
+        [radii[:, None], np.repeat((max(1.0 - EXTENT_DISTANCE, 0.0) * radii)[:, None], 4, axis=1)],
+        axis=1,
     )
     point_masses = np.empty(count)
     point_masses[sphere_points] = (masses / POINTS_PER_SPHERE)[:, None]
@@ -286,11 +291,13 @@ def _link_points(
     """(L, 2) point pairs grouped by solver part, and the (SOLVER_PARTS + 2,) group bounds.
 
     Within a sphere every pair of its five points is linked (the sphere keeps its shape).
-    Between linked spheres i and j: centre to centre, extent point k to extent point k (their
-    tetrahedra are translated copies, so these carry bending in every direction), and four
-    diagonals from a centre to the other sphere's extent points (:func:`_diagonals`). The
-    matched links are parallel and resist only axial stretch and bending; the diagonals take
-    the two transverse shears and the torsion about the link. Links inside part 0, inside part 1
+    Between linked spheres i and j: extent point k to extent point k (their tetrahedra are
+    translated copies, so these carry bending in every direction), and four diagonals from a
+    centre to the other sphere's extent points (:func:`_diagonals`). The matched links are
+    parallel and resist only axial stretch and bending; the diagonals take the two transverse
+    shears and the torsion about the link. No link joins two centres: on the medial sheet it
+    would add stretching stiffness and no bending (a sheet then bent 1.3x too easily against
+    its stretching; docs/deformation.md). Links inside part 0, inside part 1
     and between them come in that order, each group in colour order, so that a Gauss-Seidel
     sweep runs links of one colour without waiting on each other.
     """
@@ -301,7 +308,6 @@ def _link_points(
     ei = sphere_points[sphere_links[:, 0], 1:]
     ej = sphere_points[sphere_links[:, 1], 1:]
     between = [
-        np.concatenate([ci, cj], axis=1),
         np.stack([ei, ej], axis=2).reshape(-1, 2),
         _diagonals(ci[:, 0], cj[:, 0], ei, ej, positions),
     ]
@@ -327,7 +333,7 @@ def _diagonals(
     For sphere j moving rigidly against sphere i (translation t, rotation w about c_j, scaled
     by the pair's mean extent so both are lengths), link e of length l stretches by
     ``g_e . (t, w)``; with stiffness ~ 1/l^2 the pair's 6x6 stiffness is ``sum g_e g_e^T / l^2``
-    over its centre and matched links plus the chosen diagonals, and the choice maximises its
+    over its matched links plus the chosen diagonals, and the choice maximises its
     smallest eigenvalue. Always taking the four from centre i (the first version) left some
     pairs nearly free to shear: the default organ with 150 spheres sagged 1.22x the finite-
     element solution at its points, against 1.03x with this choice (docs/deformation.md).
@@ -348,9 +354,7 @@ def _diagonals(
         arm = (positions[b] - centre_j[:, None, :]) / scale[:, None, None]
         return np.concatenate([direction, np.cross(arm, direction)], axis=-1) / length[..., None]
 
-    base = gradients(
-        np.concatenate([ci[:, None], ei], axis=1), np.concatenate([cj[:, None], ej], axis=1)
-    )
+    base = gradients(ei, ej)
     candidates = gradients(start, end)
     base_stiffness = np.einsum("pli,plj->pij", base, base)
     best = np.full(pairs, -np.inf)

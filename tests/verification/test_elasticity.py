@@ -15,11 +15,15 @@ LENGTH, THICKNESS, CLAMP = 1.0, 0.1, 0.05
 
 
 def _cantilever_ratio(width: float, spheres: int) -> float:
-    """Tip sag of the clamped box model / Euler-Bernoulli ``q L^4 / (8 E I)``."""
+    """Tip sag of the box model clamped by a pin box over ``x < CLAMP`` / Euler-Bernoulli
+    ``q L^4 / (8 E I)``."""
     organ = box_organ(LENGTH, THICKNESS, width, spheres=spheres)
-    model = mc.Simulation(organ, material=STIFF, laplacian_weight=0.0).model
-    rest = model.point_rest_positions
-    u = static_displacement(model, rest[:, 0] < CLAMP)
+    sim = mc.Simulation(organ, material=STIFF, laplacian_weight=0.0)
+    rest = sim.model.point_rest_positions
+    pin = sim.pin(region=mc.Box(rest.min(axis=0) - 1.0, [CLAMP, 1.0, 1.0]))
+    fixed = np.zeros(len(rest), dtype=bool)
+    fixed[pin.points] = True
+    u = static_displacement(sim.model, fixed)
     tip = rest[:, 0] > LENGTH - 0.05
     sag = -u[tip, 1].mean()
     # Free length beyond the clamp box; q = rho g A, I = w t^3 / 12.
@@ -30,13 +34,13 @@ def _cantilever_ratio(width: float, spheres: int) -> float:
 
 
 def test_cantilever_beam_deflects_as_euler_bernoulli_predicts():
-    # Square 1 m x 10 cm beam, sag/L = 5 %: measured 0.99 (docs/deformation.md).
+    # Square 1 m x 10 cm beam, sag/L = 5 %: measured 0.86 (docs/deformation.md).
     assert _cantilever_ratio(THICKNESS, 200) == pytest.approx(1.0, abs=0.3)
 
 
 def test_thin_plate_deflects_as_euler_bernoulli_predicts():
     # Width 5 x thickness: the medial spheres form one layer (a centre-only model has no
-    # bending stiffness across it). Measured 1.20.
+    # bending stiffness across it). Measured 0.85.
     assert _cantilever_ratio(5.0 * THICKNESS, 300) == pytest.approx(1.0, abs=0.3)
 
 
@@ -73,15 +77,15 @@ def bar_poisson_ratios() -> list[tuple[float, float]]:
 
 
 def test_the_volume_term_raises_the_poisson_ratio_in_every_packing(bar_poisson_ratios):
-    # Measured: +0.04 to +0.10 over links alone (0.29/0.18, 0.33/0.29, 0.28/0.22, 0.26/0.19).
+    # Measured: +0.06 to +0.10 over links alone (0.32/0.23, 0.31/0.24, 0.27/0.21, 0.27/0.19).
     for with_volume, links_only in bar_poisson_ratios:
         assert with_volume > links_only + 0.025
 
 
 @pytest.mark.xfail(
     strict=True,
-    reason="known gap (issue 3): the bar's effective Poisson ratio is 0.26-0.33 over 150-300 "
-    "spheres for the 0.45 asked; the volume term adds only 0.04-0.10; docs/deformation.md",
+    reason="known gap (issue 3): the bar's effective Poisson ratio is 0.27-0.32 over 150-300 "
+    "spheres for the 0.45 asked; the volume term adds only 0.06-0.10; docs/deformation.md",
 )
 def test_poisson_ratio_is_the_one_asked_in_every_packing(bar_poisson_ratios):
     for with_volume, _ in bar_poisson_ratios:

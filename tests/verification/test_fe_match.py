@@ -26,8 +26,8 @@ def sofa_liver(shared_data) -> mc.Organ:
 
 
 def test_sofa_liver_sag_matches_finite_elements(sofa_liver):
-    """Measured: relative L2 0.197 (equilibrium) and 0.205 (XPBD, 4 x 2), magnitude 0.97 and
-    0.99 of the FE's; ``python bench/fe_compare.py`` prints them."""
+    """Measured: relative L2 0.205 (equilibrium) and 0.208 (XPBD, 4 x 2), magnitude 1.00 and
+    1.00 of the FE's; ``python bench/fe_compare.py`` prints them."""
     result = compare_with_fe(sofa_liver, TISSUE, frames=180)
     assert result["oracle_rel_l2"] < 0.25
     assert result["xpbd_rel_l2"] < 0.25
@@ -37,11 +37,11 @@ def test_sofa_liver_sag_matches_finite_elements(sofa_liver):
 
 def test_free_sofa_liver_bends_as_finite_elements_do(sofa_liver):
     """No clamp: the free liver under a self-equilibrated bending load. Measured: magnitude
-    0.89 of the FE's, relative L2 0.22 after removing each rigid part (the shape error is the
-    network's anisotropy and the skinning, as in the clamped sag)."""
+    1.01 of the FE's (c was set on it), relative L2 0.17 after removing each rigid part (0.22
+    with the extent points at a ball's second moment and centre-to-centre links)."""
     result = compare_free_bending(sofa_liver, TISSUE)
     assert 0.75 < result["ratio"] < 1.25
-    assert result["rel_l2"] < 0.3
+    assert result["rel_l2"] < 0.25
 
 
 @pytest.fixture(scope="module")
@@ -50,9 +50,9 @@ def default_organ() -> mc.Organ:
 
 
 def test_free_default_organ_bends_as_finite_elements_do(default_organ):
-    """No clamp, P1 (P2 reads the same to 0.01). Measured: relative L2 0.32, magnitude 0.95 of
-    the FE's (with the links taken widest first, before they were spread over directions: 0.46,
-    1.15)."""
+    """No clamp, P1 (P2 reads 0.33 / 1.13). Measured: relative L2 0.35, magnitude 1.16 of the
+    FE's (0.32 / 0.95 with the extent points at a ball's second moment, centre-to-centre links
+    and c = 3.4; with the links taken widest first: 0.46, 1.15)."""
     result = compare_free_bending(default_organ, TISSUE, order=1)
     assert 0.75 < result["ratio"] < 1.25
     assert result["rel_l2"] < 0.4
@@ -61,8 +61,8 @@ def test_free_default_organ_bends_as_finite_elements_do(default_organ):
 @pytest.mark.xfail(
     strict=True,
     reason="known gap (issue 3): with 500 spheres the default organ's surface misses the clamped "
-    "FE sag by 0.44 relative L2 (XPBD 0.46; 0.32 without a clamp; skinning the exact FE field "
-    "already misses by 0.25); docs/deformation.md",
+    "FE sag by 0.41 relative L2 (XPBD 0.43, P1; 0.35 without a clamp; skinning the exact FE "
+    "field already misses by 0.25); docs/deformation.md",
 )
 def test_default_organ_sag_matches_finite_elements(default_organ):
     result = compare_with_fe(default_organ, TISSUE, order=1, frames=180)
