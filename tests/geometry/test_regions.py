@@ -26,12 +26,13 @@ def test_balls_hold_what_lies_within_any_radius():
             [0.251, 0.0, 0.0],  # between the two
             [0.0, 0.0, -0.249],
             [0.295, 0.0, 0.0],  # in the small ball
+            [0.3, 0.0, 0.0],  # at its centre (distance 0 is a distance)
             [0.311, 0.0, 0.0],
             # Nearer the small ball's centre, but only the big ball holds it.
             [0.2, 0.1, 0.0],
         ]
     )
-    assert balls.contains(points).tolist() == [True, False, True, True, False, True]
+    assert balls.contains(points).tolist() == [True, False, True, True, True, False, True]
 
 
 def test_held_fraction_of_a_segment_is_its_length_inside():
