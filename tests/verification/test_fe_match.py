@@ -44,6 +44,21 @@ def test_free_sofa_liver_bends_as_finite_elements_do(sofa_liver):
     assert result["rel_l2"] < 0.25
 
 
+def test_sofa_tongue_sag_matches_finite_elements(shared_data):
+    """A second organ, 5 cm across, with a real UV unwrap. Measured: relative L2 0.201
+    (equilibrium) and 0.216 (XPBD), magnitude 0.87 and 1.12 (0.272 / 0.80 and 0.212 / 1.06
+    with the extent points at a ball's second moment, centre-to-centre links and points held
+    without the pin rule)."""
+    tongue = mc.build_organ(
+        shared_data / "sofa" / "tongue.obj", scale=0.03, spheres=500, seed=1, quiet=True
+    )
+    result = compare_with_fe(tongue, TISSUE, frames=180)
+    assert result["oracle_rel_l2"] < 0.25
+    assert result["xpbd_rel_l2"] < 0.25
+    assert 0.75 < result["oracle_ratio"] < 1.25
+    assert 0.75 < result["xpbd_ratio"] < 1.25
+
+
 @pytest.fixture(scope="module")
 def default_organ() -> mc.Organ:
     return mc.default_organ(spheres=500)
