@@ -43,6 +43,7 @@ def compare_with_fe(
     centres, radii = organ.sphere_centers, organ.sphere_radii
     low, high = centres[:, 1].min(), centres[:, 1].max()
     held = np.flatnonzero(centres[:, 1] >= high - band * (high - low))
+    clamp = mc.Balls(centres[held], radii[held])
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -54,7 +55,7 @@ def compare_with_fe(
         poisson_ratio=material.poisson_ratio,
         density=float(material.density),
         gravity=load,
-        fixed=_inside_balls(points, centres[held], radii[held]),
+        fixed=clamp.contains(points),
         order=order,
     )[ids]
 
@@ -67,7 +68,6 @@ def compare_with_fe(
             "shape_rel_l2": relative_l2(scale * displacement, reference),
         }
 
-    clamp = mc.Balls(centres[held], radii[held])
     sim = mc.Simulation(organ, material=material, gravity=load, laplacian_weight=0.0)
     rest = sim.model.point_rest_positions
     fixed = np.zeros(sim.model.point_count, dtype=bool)
@@ -89,11 +89,3 @@ def compare_with_fe(
         **{f"oracle_{key}": value for key, value in oracle.items()},
         **{f"xpbd_{key}": value for key, value in xpbd.items()},
     }
-
-
-def _inside_balls(points: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
-    """(N,) bool: which of the (N, 3) points lie in any of the balls, m."""
-    inside = np.zeros(len(points), dtype=bool)
-    for centre, radius in zip(centres, radii, strict=True):
-        inside |= np.linalg.norm(points - centre, axis=1) <= radius
-    return inside
