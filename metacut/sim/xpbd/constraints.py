@@ -12,7 +12,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def xpbd_delta_lambda(c: float, lam: float, gradient_norm: float, alpha_tilde: float) -> float:
     """Multiplier increment of one XPBD constraint; 0 when nothing can move."""
     denominator = gradient_norm + alpha_tilde
@@ -21,7 +21,7 @@ def xpbd_delta_lambda(c: float, lam: float, gradient_norm: float, alpha_tilde: f
     return (-c - alpha_tilde * lam) / denominator
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def determinant9(f00, f01, f02, f10, f11, f12, f20, f21, f22):
     """det of the 3x3 matrix given row by row."""
     return (
@@ -31,7 +31,7 @@ def determinant9(f00, f01, f02, f10, f11, f12, f20, f21, f22):
     )
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def inverse_symmetric3(i00, i01, i02, i11, i12, i22):
     """The six entries ``(00, 01, 02, 11, 12, 22)`` of ``I^-1`` for a symmetric 3x3 ``I`` (an
     inertia tensor); zeros when ``I`` is singular."""
@@ -48,7 +48,7 @@ def inverse_symmetric3(i00, i01, i02, i11, i12, i22):
     return c00 * inv, c01 * inv, c02 * inv, c11 * inv, c12 * inv, c22 * inv
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def solve_symmetric3(i00, i01, i02, i11, i12, i22, bx, by, bz):
     """``I^-1 b`` for a symmetric 3x3 ``I`` (an inertia tensor); zeros when ``I`` is singular."""
     a00, a01, a02, a11, a12, a22 = inverse_symmetric3(i00, i01, i02, i11, i12, i22)
@@ -59,7 +59,7 @@ def solve_symmetric3(i00, i01, i02, i11, i12, i22, bx, by, bz):
     )
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def quaternion_to_matrix(q: np.ndarray, out: np.ndarray) -> None:
     """Rotation matrix of the unit quaternion (w, x, y, z)."""
     w, x, y, z = q[0], q[1], q[2], q[3]
@@ -74,7 +74,7 @@ def quaternion_to_matrix(q: np.ndarray, out: np.ndarray) -> None:
     out[2, 2] = 1.0 - 2.0 * (x * x + y * y)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _row_dot(a: np.ndarray, r: np.ndarray, i: int, j: int) -> float:
     """``(a R^T)_ij``: row i of a dotted with row j of R."""
     return a[i, 0] * r[j, 0] + a[i, 1] * r[j, 1] + a[i, 2] * r[j, 2]
@@ -147,7 +147,7 @@ def extract_rotation(a: np.ndarray, q: np.ndarray, r: np.ndarray, iterations: in
     quaternion_to_matrix(q, r)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def closest_on_segment(
     px: float, py: float, pz: float, a: np.ndarray, axis: np.ndarray, length: float
 ) -> tuple[float, float, float]:

@@ -132,7 +132,7 @@ def solve_links(x, x_start, w, link_points, link_work, gamma, first, start, stop
         x[q, 2] -= w[q] * dl * nz
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def cluster_gradient(x, cluster_points, cluster_shape, start, stop):
     """``F = sum_p x_p D_p^T`` over one cluster, as nine scalars (row major)."""
     f00 = f01 = f02 = f10 = f11 = f12 = f20 = f21 = f22 = 0.0
@@ -152,7 +152,7 @@ def cluster_gradient(x, cluster_points, cluster_shape, start, stop):
     return f00, f01, f02, f10, f11, f12, f20, f21, f22
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def volume_terms(f00, f01, f02, f10, f11, f12, f20, f21, f22):
     """``det F`` and the cofactor matrix ``d det F / dF`` (nine scalars, row major)."""
     c00 = f11 * f22 - f12 * f21
@@ -304,7 +304,7 @@ def _substep_start_group(
         )
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _laplacian_frame(x, masses, centre_points, neighbor_offsets, neighbor_indices, m, slot, frames):
     """Sphere m's Laplacian group (its centre and its neighbours' centres) at ``x``: the
     Laplacian ``c_m - mean_j c_j``, the centre of mass, and the inverse inertia about it
@@ -406,7 +406,7 @@ def solve_cluster_volumes(
             x[p, 2] += s * (c20 * d0 + c21 * d1 + c22 * d2)
 
 
-@njit(cache=True, parallel=prange_only())
+@njit(cache=True)
 def solve_global_volume(
     x,
     w,
@@ -419,25 +419,18 @@ def solve_global_volume(
     gradient,
     lam,
     inv_h2,
-    partial,
 ):
     """One constraint on the summed cluster volume, ``C = sum_i V_i (det F_i - 1)``, with the
     gradient ``sum_i V_i cof_i D_p`` (P, 3) from :func:`substep_start`. ``lam`` is a
-    one-element array; ``partial`` a (SOLVER_PARTS,) work array (the halves' sums, added in a
-    fixed order)."""
-    count = cluster_offsets.shape[0] - 1
-    for part in prange(SOLVER_PARTS):
-        total = 0.0
-        for i in range(part * count // SOLVER_PARTS, (part + 1) * count // SOLVER_PARTS):
-            f00, f01, f02, f10, f11, f12, f20, f21, f22 = cluster_gradient(
-                x, cluster_points, cluster_shape, cluster_offsets[i], cluster_offsets[i + 1]
-            )
-            det = determinant9(f00, f01, f02, f10, f11, f12, f20, f21, f22)
-            total += cluster_volumes[i] * (det - rest_dets[i])
-        partial[part] = total
+    one-element array. Serial: it runs once per substep, and a parallel loop here cost more
+    compile time than it saved."""
     c_value = 0.0
-    for part in range(SOLVER_PARTS):
-        c_value += partial[part]
+    for i in range(cluster_offsets.shape[0] - 1):
+        f00, f01, f02, f10, f11, f12, f20, f21, f22 = cluster_gradient(
+            x, cluster_points, cluster_shape, cluster_offsets[i], cluster_offsets[i + 1]
+        )
+        det = determinant9(f00, f01, f02, f10, f11, f12, f20, f21, f22)
+        c_value += cluster_volumes[i] * (det - rest_dets[i])
     gradient_norm = 0.0
     for p in range(x.shape[0]):
         gradient_norm += w[p] * (gradient[p, 0] ** 2 + gradient[p, 1] ** 2 + gradient[p, 2] ** 2)
@@ -617,7 +610,7 @@ def solve_laplacian(
             _move_spun(x, x_start, q, s * dx, s * dy, s * dz, ox, oy, oz, gx, gy, gz)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _move_spun(x, x_start, q, mx, my, mz, ox, oy, oz, gx, gy, gz):
     """``x_q += m - omega x (x_start_q - g)``: a move less the rigid spin ``omega`` about g."""
     rx, ry, rz = x_start[q, 0] - gx, x_start[q, 1] - gy, x_start[q, 2] - gz
@@ -1119,7 +1112,6 @@ def advance_frame(
     f,
     shell_sums,
     laplacian_frames,
-    global_partial,
     cofactors,
     cofactor_norms,
     link_work,
@@ -1257,7 +1249,6 @@ def advance_frame(
                     gradient,
                     lam_global,
                     inv_h2,
-                    global_partial,
                 )
             if contacts:
                 solve_contacts(

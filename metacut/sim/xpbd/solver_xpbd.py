@@ -69,7 +69,6 @@ class SolverXPBD:
         self._f = np.empty((SOLVER_PARTS, 4, 3, 3))
         self._shell_sums = np.empty((model.shell_count, 22))
         self._laplacian_frames = np.empty((spheres, 12))
-        self._global_partial = np.empty(SOLVER_PARTS)
         self._cofactors = np.empty((spheres, 9))
         self._cofactor_norms = np.empty(spheres)
         self._link_work = np.empty((model.link_count, 8))
@@ -210,7 +209,6 @@ class SolverXPBD:
             self._f,
             self._shell_sums,
             self._laplacian_frames,
-            self._global_partial,
             self._cofactors,
             self._cofactor_norms,
             self._link_work,
