@@ -41,6 +41,7 @@ __all__ = [
     "Simulation",
     "SimulationError",
     "SurfaceMesh",
+    "SurfaceSpot",
     "__version__",
     "build_organ",
     "default_organ",
@@ -58,11 +59,12 @@ _LAZY = {
     "Simulation": "metacut.simulation",
     "Box": "metacut.geometry.regions",
     "Balls": "metacut.geometry.regions",
+    "SurfaceSpot": "metacut.geometry.regions",
 }
 
 
 def __getattr__(name: str) -> Any:
-    """Simulation (numba kernels) and the pin regions load on first use."""
+    """Simulation (numba kernels) and the regions load on first use."""
     if name in _LAZY:
         import importlib
 

@@ -10,16 +10,16 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import replace
 
 import numpy as np
 
 from metacut.errors import SimulationError
-from metacut.geometry.regions import Balls, Box, held_fractions
+from metacut.geometry.regions import REGION_TYPES, Region, SurfaceSpot
 from metacut.model.body import BodyModel, build_body
 from metacut.model.control import Control, ToolKind
 from metacut.model.material import Material
 from metacut.model.organ import Organ
+from metacut.model.pin_hold import Hold, attachment_compliances, points_hold, region_hold
 from metacut.model.state import BodyState, rest_state
 from metacut.sim.skinning import (
     eval_skin,
@@ -28,14 +28,11 @@ from metacut.sim.skinning import (
     vertex_face_csr,
     vertex_normals,
 )
+from metacut.sim.skinning.surface_load import surface_load_matrices
 from metacut.sim.xpbd.solver_xpbd import SolverXPBD
 
 #: A point faster than this (m/s) means the state exploded.
 SPEED_LIMIT = 50.0
-
-#: A link crossing into a hard pin's region keeps at least this fraction of its compliance
-#: (its free part may be short; measured on six organs, docs/deformation.md).
-HELD_LINK_FLOOR = 0.5
 
 
 def _vector(name: str, value: Sequence[float] | np.ndarray) -> np.ndarray:
@@ -65,26 +62,112 @@ def _positive(name: str, value: float, unit: str, *, allow_zero: bool = False) -
     return float(value)
 
 
+def _indices(name: str, values: Sequence[int] | np.ndarray, count: int, what: str) -> np.ndarray:
+    array = np.asarray(values)
+    if array.size == 0 or not np.issubdtype(array.dtype, np.integer):
+        raise SimulationError(
+            f"{name} must be {what} indices in [0, {count}), got {array.size} values of type "
+            f"{array.dtype}"
+        )
+    array = array.astype(np.int64).ravel()
+    if array.min() < 0 or array.max() >= count:
+        raise SimulationError(
+            f"{name} must be {what} indices in [0, {count}), got {array.size} indices "
+            f"from {array.min()} to {array.max()}"
+        )
+    return array
+
+
+def _vertex_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(V,) m^2: a third of the area of the triangles around each vertex."""
+    corners = vertices[faces]
+    areas = 0.5 * np.linalg.norm(
+        np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1
+    )
+    return np.bincount(faces.ravel(), weights=np.repeat(areas / 3.0, 3), minlength=len(vertices))
+
+
+def _region(value: object, what: str) -> Region:
+    if not isinstance(value, REGION_TYPES):
+        raise SimulationError(
+            f"{what} region must be a metacut.Box, metacut.Balls or metacut.SurfaceSpot, got "
+            f"{type(value).__name__}"
+        )
+    return value  # type: ignore[return-value]
+
+
 class Pin:
-    """Material points held at targets (rest positions plus an offset that may move)."""
+    """Material held where it lies at rest, plus an offset that may move.
+
+    Attributes:
+        hold: the attachments (``metacut.model.pin_hold.Hold``): points, stiffness, mass.
+        compliance: m/N of the pin as a whole (0: hard).
+        region: the region it holds, or None for a pin by spheres or points.
+        offset: (3,) m added to the rest positions of what it holds.
+    """
 
     def __init__(
-        self,
-        sim: Simulation,
-        points: np.ndarray,
-        compliance: float,
-        region: Box | Balls | None = None,
+        self, sim: Simulation, hold: Hold, compliance: float, region: Region | None
     ) -> None:
         self._sim = sim
-        self.points = points
+        self.hold = hold
         self.compliance = compliance
         self.region = region
         self.offset = np.zeros(3)
+
+    @property
+    def points(self) -> np.ndarray:
+        """(K,) int64 the material points it attaches."""
+        return self.hold.points
+
+    @property
+    def holds_surface(self) -> bool:
+        """A hard pin by region also holds the surface vertices in its region, exactly."""
+        return self.region is not None and self.compliance == 0.0
 
     def move_by(self, offset: Sequence[float]) -> None:
         """Move the attachment to rest positions + ``offset`` (3,) m (reached over one frame)."""
         self.offset = _vector("pin offset", offset)
         self._sim._rebuild_pins()
+
+
+class Load:
+    """A dead load: ``force`` (3,) N, constant in the world frame, spread over a region.
+
+    Attributes:
+        region: where it acts.
+        points: (Q,) int64 the material points that carry it.
+        matrices: (Q, 3, 3) float64: the force on ``points[q]`` is ``matrices[q] @ force``.
+    """
+
+    def __init__(
+        self,
+        sim: Simulation,
+        region: Region,
+        points: np.ndarray,
+        matrices: np.ndarray,
+        force: np.ndarray,
+    ) -> None:
+        self._sim = sim
+        self.region = region
+        self.points = points
+        self.matrices = matrices
+        self._force = force
+
+    @property
+    def force(self) -> np.ndarray:
+        """(3,) N (a copy)."""
+        return self._force.copy()
+
+    @force.setter
+    def force(self, value: Sequence[float]) -> None:
+        """Change the force from the next frame on."""
+        self._force = _vector("load force", value)
+        self._sim._rebuild_loads()
+
+    def remove(self) -> None:
+        """Take the load off from the next frame on."""
+        self._sim._remove_load(self)
 
 
 class Tool:
@@ -197,13 +280,12 @@ class Simulation:
         self.organ = organ
         self.material = Material() if material is None else material
         self.frame_dt = _positive("frame_dt", frame_dt, "s")
-        self._unpinned_model = build_body(
+        self.model: BodyModel = build_body(
             organ,
             self.material,
             laplacian_weight=laplacian_weight,
             volume_preservation=volume_preservation,
         )
-        self.model: BodyModel = self._unpinned_model
         self.solver = SolverXPBD(
             self.model,
             substeps=substeps,
@@ -246,9 +328,12 @@ class Simulation:
             sphere_maps_out=self._sphere_maps,
         )
         self._bind_in_locality_order(skin_indices, skin_weights)
+        self._vertex_areas = _vertex_areas(self._rest_vertices, self._faces)
         self.pins: list[Pin] = []
+        self.loads: list[Load] = []
         self.tools: list[Tool] = []
         self.frame = 0
+        self.load_work = 0.0
         self.timers: dict[str, float] = {"instruments": 0.0, "solver": 0.0, "skinning": 0.0}
 
     def _bind_in_locality_order(self, skin_indices: np.ndarray, skin_weights: np.ndarray) -> None:
@@ -259,8 +344,11 @@ class Simulation:
         rank[slots] = np.arange(len(slots))
         self._vertex_slots = slots
         self._bound_rest = np.ascontiguousarray(self._rest_vertices[slots])
-        self._bound_indices = np.ascontiguousarray(skin_indices[slots])
-        self._bound_weights = np.ascontiguousarray(skin_weights[slots])
+        self._free_indices = np.ascontiguousarray(skin_indices[slots])
+        self._free_weights = np.ascontiguousarray(skin_weights[slots])
+        self._bound_indices = self._free_indices
+        self._bound_weights = self._free_weights
+        self._skin_pins: list[Pin] = []
         faces = self._faces[np.argsort(rank[self._faces].min(axis=1), kind="stable")]
         self._bound_faces = np.ascontiguousarray(faces)
         self._bound_face_offsets, self._bound_face_ids = vertex_face_csr(rank[faces], len(slots))
@@ -270,64 +358,113 @@ class Simulation:
     def pin(
         self,
         *,
-        region: Box | None = None,
+        region: Region | None = None,
         spheres: Sequence[int] | np.ndarray | None = None,
         points: Sequence[int] | np.ndarray | None = None,
         compliance: float = 0.0,
     ) -> Pin:
-        """Hold material points: those whose rest position lies in ``region``, all the points
-        of the given ``spheres`` (indices into the organ's spheres), or the given material
+        """Hold material where it lies at rest: the material in ``region``, all the points of
+        the given ``spheres`` (indices into the organ's spheres), or the given material
         ``points`` (indices into ``point_positions()``). Exactly one of the three.
 
-        A hard pin by region holds the material in it, not only its points: a link from a held
-        point to a free one is rigid over the part that lies in the region, so its compliance
-        is that of its free part (at least ``HELD_LINK_FLOOR`` of it). Without this the model
-        hangs from a soft layer as thick as its point spacing (docs/deformation.md).
+        A hard pin by region holds all the material in it: every point inside exactly, the
+        free points of spheres that reach into it in proportion to the held part of their ball
+        (``metacut.model.pin_hold``), and every surface vertex inside exactly; the body acts as
+        clamped at the region's boundary (docs/deformation.md, "Pins hold material").
 
         Args:
-            region: axis-aligned ``Box`` or union of ``Balls``, m.
+            region: ``Box``, ``Balls`` or ``SurfaceSpot``, m.
             spheres: sphere indices.
             points: material point indices.
-            compliance: 0 for a hard pin, else m/N of a soft attachment (1 / stiffness).
+            compliance: 0 for a hard pin, else the pin's compliance as a whole, m/N: pulled by
+                a force F it gives way by about F * compliance.
         """
         if sum(choice is not None for choice in (region, spheres, points)) != 1:
             raise SimulationError(
-                "pin needs exactly one of region=Box(...), spheres=[...] or points=[...]"
+                "pin needs exactly one of region=Box(...)/Balls(...)/SurfaceSpot(...), "
+                "spheres=[...] or points=[...]"
             )
         compliance = _positive("pin compliance", compliance, "m/N", allow_zero=True)
         if points is not None:
-            points = np.unique(np.asarray(points, dtype=np.int64).ravel())
-            if points.size == 0 or points[0] < 0 or points[-1] >= self.model.point_count:
-                raise SimulationError(
-                    f"pin points must be material point indices in [0, {self.model.point_count}),"
-                    f" got {points.size} indices"
-                )
+            points = _indices("pin points", points, self.model.point_count, "material point")
+            hold = points_hold(self.model, np.unique(points))
         elif spheres is not None:
-            chosen = np.asarray(spheres, dtype=np.int64).ravel()
-            if chosen.size == 0 or chosen.min() < 0 or chosen.max() >= self.model.sphere_count:
-                raise SimulationError(
-                    f"pin spheres must be indices in [0, {self.model.sphere_count}), got "
-                    f"{chosen.size} indices"
-                )
-            points = np.flatnonzero(np.isin(self.model.point_spheres, chosen))
+            chosen = _indices("pin spheres", spheres, self.model.sphere_count, "sphere")
+            hold = points_hold(
+                self.model, np.flatnonzero(np.isin(self.model.point_spheres, chosen))
+            )
         else:
-            if not isinstance(region, (Box, Balls)):
-                raise SimulationError(
-                    f"pin region must be a metacut.Box or metacut.Balls, got "
-                    f"{type(region).__name__}"
-                )
-            points = np.flatnonzero(region.contains(self.model.point_rest_positions))
-            if points.size == 0:
+            region = _region(region, "pin")
+            hold = region_hold(self.model, region)
+            if hold.count == 0:
                 rest = self.model.point_rest_positions
                 raise SimulationError(
-                    f"pin region {region} holds no material point; the organ's points span "
+                    f"pin region {region} holds no material; the organ's points span "
                     f"{rest.min(axis=0).round(4).tolist()}..{rest.max(axis=0).round(4).tolist()} m"
                 )
-        pin = Pin(self, points.astype(np.int64), compliance, region)
+        pin = Pin(self, hold, compliance, region)
         self.pins.append(pin)
-        self._hold_links()
         self._rebuild_pins()
+        if pin.holds_surface:
+            self._rebuild_skin_holds()
         return pin
+
+    def add_load(self, *, region: Region, force: Sequence[float]) -> Load:
+        """A dead load of ``force`` (3,) N, constant in the world frame, on ``region``.
+
+        On a ``SurfaceSpot`` it is a traction: spread over the spot's surface vertices by area
+        and carried to the material points through the skinning (the virtual work of the skin
+        at rest; ``metacut.sim.skinning.surface_load``). On a ``Box`` or ``Balls`` it is a body
+        force, spread by mass over the material points whose rest position lies inside. Change
+        it with ``load.force = ...`` or take it off with ``load.remove()``; either acts from
+        the next frame on. Its work so far is ``Simulation.load_work`` (J).
+
+        Raises:
+            SimulationError: the force is not 3 finite numbers, or the region holds no surface
+                vertex (spot) or no material point (box, balls).
+        """
+        region = _region(region, "load")
+        force = _vector("load force", force)
+        if isinstance(region, SurfaceSpot):
+            points, matrices = self._spot_load(region)
+        else:
+            points = np.flatnonzero(region.contains(self.model.point_rest_positions))
+            if points.size == 0:
+                raise SimulationError(
+                    f"load region {region} holds no material point; enlarge it, or use a "
+                    "metacut.SurfaceSpot for a load on the surface"
+                )
+            masses = self.model.point_masses[points]
+            matrices = (masses / masses.sum())[:, None, None] * np.eye(3)
+        load = Load(self, region, points.astype(np.int64), matrices, force)
+        self.loads.append(load)
+        self._rebuild_loads()
+        return load
+
+    def _spot_load(self, spot: SurfaceSpot) -> tuple[np.ndarray, np.ndarray]:
+        """The point forces of a unit traction on a spot's surface vertices (by area)."""
+        vertices = np.flatnonzero(spot.contains(self._rest_vertices))
+        if vertices.size == 0:
+            distance = np.linalg.norm(self._rest_vertices - spot.center, axis=1).min()
+            raise SimulationError(
+                f"load region {spot} holds no surface vertex (the nearest is {distance:.4g} m "
+                "away); pick the spot's centre on the surface or enlarge its radius"
+            )
+        areas = self._vertex_areas[vertices]
+        return surface_load_matrices(
+            self.model,
+            self._rest_vertices[vertices],
+            np.ascontiguousarray(self.organ.skin_sphere_indices[vertices], dtype=np.int64),
+            np.ascontiguousarray(self.organ.skin_weights[vertices], dtype=np.float64),
+            areas / areas.sum(),
+            radius_rule=self.solver.radius_rule,
+        )
+
+    def _remove_load(self, load: Load) -> None:
+        if load not in self.loads:
+            raise SimulationError("this load was already removed")
+        self.loads.remove(load)
+        self._rebuild_loads()
 
     def set_table(self, height: float, *, friction: float = 0.5) -> None:
         """A horizontal table plane ``y = height`` (m) the organ rests on, with friction."""
@@ -392,25 +529,6 @@ class Simulation:
         self.state.tool_torques = np.zeros((len(self.tools), 3))
         self.solver.reset()
 
-    def _hold_links(self) -> None:
-        """The model with each link that crosses into a hard pin's region as stiff as its free
-        part (the solver then runs on it)."""
-        base = self._unpinned_model
-        rest, links = base.point_rest_positions, base.link_points
-        scale = np.ones(base.link_count)
-        for pin in self.pins:
-            if pin.region is None or pin.compliance > 0.0:
-                continue
-            held = np.zeros(base.point_count, dtype=bool)
-            held[pin.points] = True
-            crossing = np.flatnonzero(held[links[:, 0]] != held[links[:, 1]])
-            free = 1.0 - held_fractions(
-                pin.region, rest[links[crossing, 0]], rest[links[crossing, 1]]
-            )
-            scale[crossing] = np.minimum(scale[crossing], np.maximum(free, HELD_LINK_FLOOR))
-        self.model = replace(base, link_compliances=base.link_compliances * scale)
-        self.solver.model = self.model
-
     def _rebuild_pins(self) -> None:
         rest = self.model.point_rest_positions
         control = self.control
@@ -418,12 +536,47 @@ class Simulation:
             control.pin_points = np.concatenate([p.points for p in self.pins])
             control.pin_targets = np.concatenate([rest[p.points] + p.offset for p in self.pins])
             control.pin_compliances = np.concatenate(
-                [np.full(p.points.size, p.compliance) for p in self.pins]
+                [attachment_compliances(p.hold, p.compliance) for p in self.pins]
             )
         else:
             control.pin_points = np.zeros(0, dtype=np.int64)
             control.pin_targets = np.zeros((0, 3))
             control.pin_compliances = np.zeros(0)
+        spheres = self.model.sphere_count
+        for bone, pin in enumerate(self._skin_pins):
+            self._sphere_maps[spheres + bone, :, 3] = pin.offset
+
+    def _rebuild_skin_holds(self) -> None:
+        """Surface vertices inside a hard region pin follow the pin (``v = v0 + offset``,
+        exactly): each such pin is one more row ("bone") of the skinning's displacement maps,
+        after the spheres', with ``A = 0`` and ``b = offset``. The first pin that holds a
+        vertex takes it."""
+        spheres = self.model.sphere_count
+        self._skin_pins = [pin for pin in self.pins if pin.holds_surface]
+        indices = self._free_indices.copy()
+        weights = self._free_weights.copy()
+        taken = np.zeros(len(indices), dtype=bool)
+        for bone, pin in enumerate(self._skin_pins):
+            rows = pin.region.contains(self._bound_rest) & ~taken
+            indices[rows] = spheres + bone
+            weights[rows] = 0.0
+            weights[rows, 0] = 1.0
+            taken |= rows
+        self._bound_indices = np.ascontiguousarray(indices)
+        self._bound_weights = np.ascontiguousarray(weights)
+        self._sphere_maps = np.zeros((spheres + len(self._skin_pins), 3, 4))
+        self._rebuild_pins()
+        self._skin()
+
+    def _rebuild_loads(self) -> None:
+        """Sum the loads into the control's (P, 3) point forces ((0, 3) when there are none)."""
+        if not self.loads:
+            self.control.point_forces = np.zeros((0, 3))
+            return
+        forces = np.zeros((self.model.point_count, 3))
+        for load in self.loads:
+            np.add.at(forces, load.points, load.matrices @ load._force)
+        self.control.point_forces = forces
 
     def _rebuild_grasps(self) -> None:
         control = self.control
@@ -467,6 +620,10 @@ class Simulation:
             )
         self._skin()
         done = time.perf_counter()
+        forces = self.control.point_forces
+        if forces.shape[0]:
+            moved = self.state.point_positions - self._backup.point_positions
+            self.load_work += float(np.einsum("ij,ij->", forces, moved))
         self.frame += 1
         self.timers = {
             "instruments": 1e3 * (instruments - start),
@@ -546,6 +703,7 @@ class Simulation:
         self.state.tool_torques[:] = 0.0
         self.solver.reset()
         self.frame = 0
+        self.load_work = 0.0
         self._skin()
 
     def set_point_positions(
@@ -605,6 +763,30 @@ class Simulation:
         """J."""
         v = self.state.point_velocities
         return float(0.5 * np.einsum("i,ij,ij->", self.model.point_masses, v, v))
+
+    def energy(self) -> dict[str, float]:
+        """The energy balance so far, J: ``kinetic``; ``gravity``, the potential of gravity
+        relative to rest (``-sum m g . (x - X)``); ``elastic``, stored in the body's
+        constraints (``SolverXPBD.elastic_energy``); ``pins``, stored in soft pins'
+        attachments; ``load_work``, the work the loads have done (``load_work``). What damping
+        and contacts dissipated is the rest: ``load_work - kinetic - gravity - elastic - pins``
+        (graspers' work is not counted). Numpy over all points: for monitoring, not every
+        frame."""
+        model, control, state = self.model, self.control, self.state
+        moved = state.point_positions - model.point_rest_positions
+        gravity = -float(model.point_masses @ (moved @ np.asarray(control.gravity)))
+        soft = control.pin_compliances > 0.0
+        stretch = state.point_positions[control.pin_points[soft]] - control.pin_targets[soft]
+        pins = 0.5 * float(
+            np.sum(np.einsum("ij,ij->i", stretch, stretch) / control.pin_compliances[soft])
+        )
+        return {
+            "kinetic": self.kinetic_energy(),
+            "gravity": gravity,
+            "elastic": self.solver.elastic_energy(state),
+            "pins": pins,
+            "load_work": self.load_work,
+        }
 
     def linear_momentum(self) -> np.ndarray:
         """(3,) kg m/s."""

@@ -7,7 +7,6 @@ import pytest
 
 import metacut as mc
 from metacut.errors import SimulationError
-from metacut.simulation import HELD_LINK_FLOOR
 
 
 @pytest.fixture(scope="module")
@@ -39,8 +38,9 @@ def test_pins_by_box_spheres_or_points(organ):
     rest = sim.model.point_rest_positions
     centre = organ.sphere_centers[10]
     box = sim.pin(region=mc.Box(centre - 0.005, centre + 0.005))
-    assert box.points.size > 0
-    assert np.all(np.abs(rest[box.points] - centre) <= 0.005)
+    exact = box.points[np.isinf(box.hold.stiffness)]
+    assert exact.size > 0
+    assert np.all(np.abs(rest[exact] - centre) <= 0.005)
     sim.step()
     assert np.array_equal(sim.point_positions()[pin.points], rest[pin.points])
     pin.move_by([0.0, 0.01, 0.0])
@@ -52,42 +52,54 @@ def test_pins_by_box_spheres_or_points(organ):
     assert np.array_equal(sim.point_positions()[[2, 7]], rest[[2, 7]])
 
 
-def test_a_hard_region_pin_holds_the_links_that_cross_into_it(organ):
+def test_a_hard_region_pin_holds_its_points_and_attaches_the_material_reaching_in(organ):
     sim = mc.Simulation(organ)
-    unpinned = sim.model.link_compliances.copy()
     rest = sim.model.point_rest_positions
     top = rest[:, 1].max()
     box = mc.Box([-1.0, top - 0.02, -1.0], [1.0, top + 1.0, 1.0])
     pin = sim.pin(region=box)
-    held = np.zeros(sim.model.point_count, dtype=bool)
-    held[pin.points] = True
-    links = sim.model.link_points
-    crossing = held[links[:, 0]] != held[links[:, 1]]
-    assert 0 < crossing.sum() < len(links)
-    # The free part of each crossing link: measured along it, independently of the pin code.
-    t = (np.arange(1000) + 0.5) / 1000
-    span = rest[links[crossing, 1]] - rest[links[crossing, 0]]
-    heights = rest[links[crossing, 0], 1][:, None] + span[:, 1][:, None] * t[None, :]
-    free = (heights < top - 0.02).mean(axis=1)
-    expected = unpinned[crossing] * np.maximum(free, HELD_LINK_FLOOR)
-    assert sim.model.link_compliances[crossing] == pytest.approx(expected, rel=0.07)
-    assert np.array_equal(sim.model.link_compliances[~crossing], unpinned[~crossing])
-    assert sim.solver.model is sim.model
-    pin.move_by([0.0, 0.01, 0.0])
-    assert sim.model.link_compliances[crossing] == pytest.approx(expected, rel=0.07)
-    # A soft pin, and a pin by points or spheres, hold points, not a region's material.
-    for kwargs in ({"region": box, "compliance": 1e-3}, {"points": pin.points}, {"spheres": [0]}):
-        other = mc.Simulation(organ)
-        other.pin(**kwargs)
-        assert np.array_equal(other.model.link_compliances, unpinned)
+    inside = np.flatnonzero(box.contains(rest))
+    compliances = sim.control.pin_compliances
+    exact = pin.points[compliances == 0.0]
+    assert np.array_equal(np.sort(exact), inside)
+    # The rest are free points of spheres whose material reaches into the box, held softly.
+    attached = pin.points[compliances > 0.0]
+    assert attached.size > 0 and np.isfinite(compliances).all()
+    assert not box.contains(rest[attached]).any()
+    spheres = sim.model.point_spheres[attached]
+    centres, radii = organ.sphere_centers[spheres], organ.sphere_radii[spheres]
+    assert np.all(centres[:, 1] + radii >= top - 0.02)  # their balls reach the box
+    assert pin.hold.masses.sum() > sim.model.point_masses[inside].sum()
+    # A pin by spheres or points holds exactly those points.
+    for kwargs in ({"points": inside}, {"spheres": [0]}):
+        other = mc.Simulation(organ).pin(**kwargs)
+        assert np.isinf(other.hold.stiffness).all()
+
+
+def test_a_soft_region_pin_spreads_its_compliance_over_what_it_holds(organ):
+    sim = mc.Simulation(organ)
+    rest = sim.model.point_rest_positions
+    top = rest[:, 1].max()
+    box = mc.Box([-1.0, top - 0.02, -1.0], [1.0, top + 1.0, 1.0])
+    hard = sim.pin(region=box)
+    soft = mc.Simulation(organ)
+    soft.pin(region=box, compliance=0.1)
+    # In parallel the springs add up to 1 / compliance, in series with each one's hold.
+    hold_only = 1.0 / hard.hold.stiffness
+    spread = soft.control.pin_compliances - hold_only
+    assert np.sum(1.0 / spread) == pytest.approx(10.0, rel=1e-12)
+    assert np.allclose(spread * hard.hold.masses, 0.1 * hard.hold.masses.sum())
 
 
 @pytest.mark.parametrize(
     ("call", "message"),
     [
-        (lambda s: s.pin(region=mc.Box([5, 5, 5], [6, 6, 6])), r"holds no material point"),
+        (lambda s: s.pin(region=mc.Box([5, 5, 5], [6, 6, 6])), r"pin region box .* holds no material"),
+        (lambda s: s.pin(region=(0, 0, 0)), r"pin region must be a metacut.Box, metacut.Balls or"),
+        (lambda s: s.pin(spheres=[]), r"pin spheres must be sphere indices in \[0, 60\), got 0"),
+        (lambda s: s.pin(points=[0.5]), r"pin points must be material point indices"),
         (lambda s: s.pin(), r"exactly one of region"),
-        (lambda s: s.pin(spheres=[10_000]), r"pin spheres must be indices in \[0, 60\)"),
+        (lambda s: s.pin(spheres=[10_000]), r"pin spheres must be sphere indices in \[0, 60\)"),
         (lambda s: s.pin(points=[-1]), r"pin points must be material point indices in \[0, 300\)"),
         (lambda s: s.pin(spheres=[0], points=[0]), r"exactly one of region"),
         (lambda s: s.add_grasper(jaw_radius=-1.0), r"jaw_radius must be a finite value > 0 m"),

@@ -1,7 +1,9 @@
-"""Regions of space that hold material (pins): an axis-aligned box and a union of balls.
+"""Regions of an organ that pins hold and loads act on: an axis-aligned box, a union of balls
+and a spot on the surface.
 
-Each region answers which points lie in it and how much of each segment does (a link that
-crosses a held region's boundary is rigid over its held part; ``Simulation.pin``).
+Each region answers which points lie in it (:meth:`contains`), how much of each segment does
+(:func:`held_fractions`) and how much of each sphere's material (:func:`held_material`); the
+model layer turns these into what a pin holds (``metacut.model.pin_hold``).
 """
 
 from __future__ import annotations
@@ -16,6 +18,12 @@ from metacut.errors import SimulationError
 
 #: Samples per segment for the held fraction of a link (midpoint rule: error <= 1/64).
 SEGMENT_SAMPLES = 32
+
+#: Grid spacing of :func:`held_material` in smallest sphere radii.
+HELD_GRID_RADII = 1.0 / 16.0
+
+#: Most grid samples :func:`held_material` takes (the spacing grows beyond).
+HELD_GRID_SAMPLES = 400_000
 
 
 def _finite_array(name: str, value: Sequence[float] | np.ndarray, shape: tuple) -> np.ndarray:
@@ -44,6 +52,10 @@ class Box:
 
     def __str__(self) -> str:
         return f"box {self.lower.tolist()}..{self.upper.tolist()} m"
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(3,) lowest and (3,) highest corner of a box around the region, m."""
+        return self.lower, self.upper
 
     def contains(self, points: np.ndarray) -> np.ndarray:
         """(N,) bool: points (N, 3) inside or on the box."""
@@ -78,8 +90,21 @@ class Balls:
             f"centres in {low.tolist()}..{high.tolist()} m)"
         )
 
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(3,) lowest and (3,) highest corner of a box around the region, m."""
+        return (
+            (self.centres - self.radii[:, None]).min(axis=0),
+            (self.centres + self.radii[:, None]).max(axis=0),
+        )
+
     def contains(self, points: np.ndarray) -> np.ndarray:
         """(N,) bool: points (N, 3) inside or on any ball."""
+        if len(self.radii) <= 8:
+            inside = np.zeros(len(points), dtype=bool)
+            for centre, radius in zip(self.centres, self.radii, strict=True):
+                offset = points - centre
+                inside |= np.einsum("ij,ij->i", offset, offset) <= radius * radius
+            return inside
         pairs = self._tree.sparse_distance_matrix(
             cKDTree(points), float(self.radii.max()), output_type="coo_matrix"
         )
@@ -88,7 +113,108 @@ class Balls:
         return inside
 
 
-def held_fractions(region: Box | Balls, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+@dataclass(frozen=True, eq=False)
+class SurfaceSpot:
+    """A spot picked on the organ's surface: the surface vertices within ``radius`` (m) of
+    ``center`` (3,) m, and the material within that distance under them.
+
+    A pin holds the spot's material like a ball's (a ligament's attachment); a load on a spot
+    is a traction, spread over its surface vertices by area (``Simulation.add_load``). The
+    distance is straight-line: a spot wider than a thin part reaches its far side too.
+    """
+
+    center: Sequence[float]
+    radius: float
+
+    def __post_init__(self) -> None:
+        center = _finite_array("SurfaceSpot center", self.center, (3,))
+        radius = self.radius
+        if isinstance(radius, bool) or not isinstance(radius, (int, float, np.floating)):
+            raise SimulationError(f"SurfaceSpot radius must be a number of m, got {radius!r}")
+        if not (np.isfinite(radius) and radius > 0.0):
+            raise SimulationError(
+                f"SurfaceSpot radius must be a finite value > 0 m, got {radius!r}"
+            )
+        object.__setattr__(self, "center", center)
+        object.__setattr__(self, "radius", float(radius))
+
+    def __str__(self) -> str:
+        return f"surface spot of radius {self.radius:.4g} m at {self.center.round(4).tolist()} m"
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(3,) lowest and (3,) highest corner of a box around the region, m."""
+        return self.center - self.radius, self.center + self.radius
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        """(N,) bool: points (N, 3) within ``radius`` of the centre."""
+        offset = points - self.center
+        return np.einsum("ij,ij->i", offset, offset) <= self.radius * self.radius
+
+
+Region = Box | Balls | SurfaceSpot
+"""What a pin can hold and a load can act on."""
+
+REGION_TYPES = (Box, Balls, SurfaceSpot)
+
+
+def held_material(
+    region: Region, centres: np.ndarray, radii: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The spheres' material inside ``region``, sphere by sphere.
+
+    The material is the union of the balls, split between them by their power cells (the
+    partition that gives the spheres their masses, ``metacut.geometry.sphere_mass``): a grid
+    over the part of the region the balls reach, of spacing ``HELD_GRID_RADII`` times the
+    smallest radius (coarser where that would exceed ``HELD_GRID_SAMPLES`` samples), each
+    sample given to the ball of least power distance if it lies in that ball.
+
+    Args:
+        region: the region.
+        centres: (S, 3) float64 ball centres, m.
+        radii: (S,) float64 ball radii, m.
+
+    Returns:
+        volumes: (S,) float64 m^3 of each sphere's material inside the region.
+        centroids: (S, 3) float64 its centroid, m (the ball's centre where there is none).
+    """
+    from metacut.geometry.sphere_mass import power_cell_owner
+
+    lower, upper = region.bounds()
+    lower = np.maximum(lower, (centres - radii[:, None]).min(axis=0))
+    upper = np.minimum(upper, (centres + radii[:, None]).max(axis=0))
+    volumes = np.zeros(len(radii))
+    centroids = np.array(centres, dtype=np.float64)
+    if np.any(upper <= lower):
+        return volumes, centroids
+    extent = upper - lower
+    spacing = max(
+        HELD_GRID_RADII * float(radii.min()),
+        float(np.prod(extent) / HELD_GRID_SAMPLES) ** (1.0 / 3.0),
+    )
+    axes = [
+        lower[k] + spacing * (np.arange(max(1, round(extent[k] / spacing))) + 0.5) for k in range(3)
+    ]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    grid = grid[region.contains(grid)]
+    near = np.flatnonzero(
+        np.all((centres + radii[:, None] >= lower) & (centres - radii[:, None] <= upper), axis=1)
+    )
+    if grid.size == 0 or near.size == 0:
+        return volumes, centroids
+    owner = near[power_cell_owner(grid, centres[near], radii[near])]
+    offset = grid - centres[owner]
+    inside = np.einsum("ij,ij->i", offset, offset) <= radii[owner] ** 2
+    grid, owner = grid[inside], owner[inside]
+    counts = np.bincount(owner, minlength=len(radii))
+    volumes = counts * spacing**3
+    held = counts > 0
+    for axis in range(3):
+        sums = np.bincount(owner, weights=grid[:, axis], minlength=len(radii))
+        centroids[held, axis] = sums[held] / counts[held]
+    return volumes, centroids
+
+
+def held_fractions(region: Region, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
     """(N,) fraction of each segment ``starts[i]``-``ends[i]`` (N, 3), m, that lies in
     ``region`` (midpoint rule over :data:`SEGMENT_SAMPLES` samples)."""
     t = (np.arange(SEGMENT_SAMPLES) + 0.5) / SEGMENT_SAMPLES

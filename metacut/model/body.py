@@ -54,6 +54,7 @@ class BodyModel:
 
     Attributes:
         material: the material the compliances were computed for.
+        density: kg/m^3 the masses were computed for (the material's, else the organ's).
         point_rest_positions: (P, 3) float64, m.
         point_masses: (P,) float64, kg; they sum to the organ's mass.
         point_radii: (P,) float64, m: contact radius (the ball's extent beyond the point).
@@ -86,6 +87,7 @@ class BodyModel:
     """
 
     material: Material
+    density: float
     point_rest_positions: np.ndarray
     point_masses: np.ndarray
     point_radii: np.ndarray
@@ -206,6 +208,7 @@ def build_body(
 
     return BodyModel(
         material=material,
+        density=density,
         point_rest_positions=positions,
         point_masses=masses,
         point_radii=contact,

@@ -26,6 +26,7 @@ class Control:
 
     Attributes:
         gravity: (3,) m/s^2.
+        point_forces: (P, 3) N: dead loads on the material points, or (0, 3) for none.
         pin_points: (K,) int64 pinned material points.
         pin_targets: (K, 3) m, where each pinned point is held.
         pin_compliances: (K,) m/N; 0 is a hard pin.
@@ -43,6 +44,7 @@ class Control:
     """
 
     gravity: np.ndarray = field(default_factory=lambda: np.array([0.0, -9.81, 0.0]))
+    point_forces: np.ndarray = field(default_factory=lambda: _empty((0, 3)))
     pin_points: np.ndarray = field(default_factory=lambda: _empty((0,), np.int64))
     pin_targets: np.ndarray = field(default_factory=lambda: _empty((0, 3)))
     pin_compliances: np.ndarray = field(default_factory=lambda: _empty((0,)))

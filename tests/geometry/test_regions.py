@@ -1,4 +1,5 @@
-"""Pin regions: which points and how much of each segment a box or a union of balls holds."""
+"""Regions: which points, how much of each segment and how much of each sphere's material a box,
+a union of balls or a surface spot holds."""
 
 from __future__ import annotations
 
@@ -6,7 +7,15 @@ import numpy as np
 import pytest
 
 from metacut.errors import SimulationError
-from metacut.geometry.regions import SEGMENT_SAMPLES, Balls, Box, held_fractions
+from metacut.geometry.regions import (
+    HELD_GRID_RADII,
+    SEGMENT_SAMPLES,
+    Balls,
+    Box,
+    SurfaceSpot,
+    held_fractions,
+    held_material,
+)
 
 #: The midpoint rule over SEGMENT_SAMPLES samples is exact to half a sample at each crossing.
 RESOLUTION = 1.0 / SEGMENT_SAMPLES
@@ -61,3 +70,63 @@ def test_held_fraction_of_a_segment_is_its_length_inside():
 def test_bad_balls_are_refused_with_a_message(centres, radii, message):
     with pytest.raises(SimulationError, match=message):
         Balls(centres, radii)
+
+
+def test_a_surface_spot_holds_what_lies_within_its_radius():
+    spot = SurfaceSpot([0.1, 0.0, 0.0], 0.02)
+    points = np.array([[0.1, 0.0, 0.0], [0.119, 0.0, 0.0], [0.1, 0.0201, 0.0], [0.0, 0.0, 0.0]])
+    assert spot.contains(points).tolist() == [True, True, False, False]
+    low, high = spot.bounds()
+    assert low.tolist() == pytest.approx([0.08, -0.02, -0.02])
+    assert high.tolist() == pytest.approx([0.12, 0.02, 0.02])
+
+
+@pytest.mark.parametrize(
+    ("center", "radius", "message"),
+    [
+        ([0.0, 0.0], 0.01, r"SurfaceSpot center must be finite numbers of shape \(3\)"),
+        ([0.0, np.inf, 0.0], 0.01, r"SurfaceSpot center must be finite"),
+        ([0.0, 0.0, 0.0], -0.01, r"SurfaceSpot radius must be a finite value > 0 m, got -0.01"),
+        ([0.0, 0.0, 0.0], float("nan"), r"SurfaceSpot radius must be a finite value > 0 m"),
+        ([0.0, 0.0, 0.0], "1 cm", r"SurfaceSpot radius must be a number of m"),
+    ],
+)
+def test_bad_surface_spots_are_refused_with_a_message(center, radius, message):
+    with pytest.raises(SimulationError, match=message):
+        SurfaceSpot(center, radius)
+
+
+def test_held_material_of_a_ball_cut_by_a_plane_is_its_cap():
+    """A cap of height h of a ball of radius r: volume pi h^2 (3 r - h) / 3, centroid at
+    3 (2 r - h)^2 / (4 (3 r - h)) from the centre. The grid's spacing (r / 4 here) is the
+    resolution (r / 16 here): a few per cent on these sizes."""
+    r, h = 0.02, 0.012
+    box = Box([r - h, -1.0, -1.0], [1.0, 1.0, 1.0])
+    volumes, centroids = held_material(box, np.zeros((1, 3)), np.array([r]))
+    assert volumes[0] == pytest.approx(np.pi * h**2 * (3 * r - h) / 3, rel=0.03)
+    expected = 3 * (2 * r - h) ** 2 / (4 * (3 * r - h))
+    assert centroids[0] == pytest.approx([expected, 0.0, 0.0], abs=0.02 * r)
+    assert HELD_GRID_RADII * r < 0.2 * h  # the grid resolves the cap
+
+
+def test_held_material_splits_overlapping_balls_at_their_radical_plane():
+    """Two balls of radii 2 and 1 (cm) with centres 2 cm apart: the power distances are equal
+    on the plane x = (d^2 + r1^2 - r2^2) / (2 d) = 1.75 cm. A region holding everything gives
+    each ball its own side of it: each ball less its cap beyond the plane (heights 0.25 cm and
+    0.75 cm)."""
+    r1, r2, d = 0.02, 0.01, 0.02
+    plane = (d**2 + r1**2 - r2**2) / (2 * d)
+    everything = Box([-1.0, -1.0, -1.0], [1.0, 1.0, 1.0])
+    centres = np.array([[0.0, 0.0, 0.0], [d, 0.0, 0.0]])
+    volumes, _ = held_material(everything, centres, np.array([r1, r2]))
+
+    def cap(radius: float, height: float) -> float:
+        return np.pi * height**2 * (3 * radius - height) / 3
+
+    big = 4 / 3 * np.pi * r1**3 - cap(r1, r1 - plane)
+    small = 4 / 3 * np.pi * r2**3 - cap(r2, r2 - (d - plane))
+    assert volumes == pytest.approx([big, small], rel=0.03)
+    outside = Box([1.0, 1.0, 1.0], [2.0, 2.0, 2.0])
+    volumes, centroids = held_material(outside, centres, np.array([r1, r2]))
+    assert volumes.tolist() == [0.0, 0.0]
+    assert np.array_equal(centroids, centres)

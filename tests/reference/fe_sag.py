@@ -49,7 +49,7 @@ import contextlib
 import os
 import sys
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 
 import numpy as np
 import scipy.sparse as sp
@@ -63,12 +63,17 @@ __all__ = [
     "remove_rigid",
     "repair_self_intersections",
     "self_intersections",
+    "static_responses",
     "static_sag",
     "tetrahedralize",
 ]
 
 FixedSpec = np.ndarray | Callable[[np.ndarray], np.ndarray]
 """Clamp: an (N,) boolean mask over the mesh nodes, or a function (M, 3) m -> (M,) bool."""
+
+Traction = tuple[Callable[[np.ndarray], np.ndarray], np.ndarray]
+"""``(patch, force)``: a uniform traction of total force (3,) N on the boundary triangles whose
+corners satisfy ``patch`` ((M, 3) m -> (M,) bool)."""
 
 _CHUNK = 4096
 """Elements per assembly chunk (bounds the basis-gradient arrays to some tens of MB)."""
@@ -288,12 +293,14 @@ def static_sag(
     gravity: tuple[float, float, float] | np.ndarray = (0.0, -9.81, 0.0),
     fixed: FixedSpec,
     order: int = 2,
+    traction: Traction | None = None,
 ) -> np.ndarray:
-    """Linear-elastic static displacement under gravity with a clamped region.
+    """Linear-elastic static displacement under gravity (and a surface traction) with a clamped
+    region.
 
     Solves ``-div σ(u) = ρ g`` with ``σ = λ tr(ε) I + 2 μ ε``, ``ε = (∇u + ∇uᵀ)/2``, u = 0 on
-    the clamped nodes and traction-free elsewhere (small strain, small load: the answer scales
-    linearly with ρ g / E).
+    the clamped nodes, ``σ n = t`` on the loaded patch and traction-free elsewhere (small
+    strain, small load: the answer scales linearly with the load / E).
 
     Args:
         points: (N, 3) float64 node positions, m.
@@ -307,10 +314,38 @@ def static_sag(
             evaluated at every degree-of-freedom location (nodes and, for P2, edge midpoints).
         order: 2 for quadratic tetrahedra (10 nodes; default, free of the locking of P1 at
             ν near 1/2 and in bending), 1 for linear tetrahedra.
+        traction: ``(patch, force)``: a uniform traction of total ``force`` (3,) N on the
+            boundary triangles whose three corners satisfy ``patch`` ((M, 3) m -> (M,) bool),
+            i.e. ``t = force / area`` over them.
 
     Returns:
         (N, 3) float64 displacement at the mesh nodes, m (for P2 the vertex values).
     """
+    return static_responses(
+        points,
+        tets,
+        youngs_modulus=youngs_modulus,
+        poisson_ratio=poisson_ratio,
+        density=density,
+        fixed=fixed,
+        order=order,
+        cases=[(gravity, traction)],
+    )[0]
+
+
+def static_responses(
+    points: np.ndarray,
+    tets: np.ndarray,
+    *,
+    youngs_modulus: float,
+    poisson_ratio: float,
+    density: float,
+    fixed: FixedSpec,
+    order: int = 2,
+    cases: Sequence[tuple[tuple[float, float, float] | np.ndarray, Traction | None]],
+) -> list[np.ndarray]:
+    """:func:`static_sag` for several load cases ``(gravity, traction)`` on one clamped mesh,
+    with one factorisation of the stiffness matrix (the P2 solve's main cost)."""
     from skfem import ElementTetP1, ElementTetP2, ElementVector, MeshTet
     from skfem.assembly import Dofs
 
@@ -322,7 +357,6 @@ def static_sag(
         raise ValueError(f"youngs_modulus must be positive, got {youngs_modulus}")
     if order not in (1, 2):
         raise ValueError(f"order must be 1 or 2, got {order}")
-    g = np.asarray(gravity, dtype=np.float64).reshape(3)
     lam = youngs_modulus * poisson_ratio / ((1.0 + poisson_ratio) * (1.0 - 2.0 * poisson_ratio))
     mu = youngs_modulus / (2.0 * (1.0 + poisson_ratio))
 
@@ -347,12 +381,11 @@ def static_sag(
     if len(clamped) == 0:
         raise ValueError("no node is clamped: the problem has rigid-body modes")
 
-    stiffness, load = assemble_elasticity(
-        mesh, element, dofs, lame_lambda=lam, lame_mu=mu, body_force=density * g
+    stiffness, unit_loads = assemble_elasticity(
+        mesh, element, dofs, lame_lambda=lam, lame_mu=mu, body_force=density * np.eye(3)
     )
     free = np.setdiff1d(np.arange(n_dof), clamped)
     system = stiffness[free][:, free].tocsc()
-    u = np.zeros(n_dof)
     # SuperLU in symmetric mode (minimum degree on A + Aᵀ, diagonal pivots): the matrix is
     # symmetric positive definite, and this ordering fills about a quarter less than COLAMD.
     factor = spla.splu(
@@ -361,10 +394,42 @@ def static_sag(
         diag_pivot_thresh=0.0,
         options={"SymmetricMode": True},
     )
-    u[free] = factor.solve(load[free])
-    if not np.all(np.isfinite(u)):
-        raise RuntimeError("the clamped stiffness matrix is singular (is the clamp enough?)")
-    return u[nodal].T.copy()
+    answers = []
+    for gravity, traction in cases:
+        load = unit_loads @ np.asarray(gravity, dtype=np.float64).reshape(3)
+        if traction is not None:
+            load = load + _traction_load(mesh, element, dofs, *traction)
+        u = np.zeros(n_dof)
+        u[free] = factor.solve(load[free])
+        if not np.all(np.isfinite(u)):
+            raise RuntimeError("the clamped stiffness matrix is singular (is the clamp enough?)")
+        answers.append(u[nodal].T.copy())
+    return answers
+
+
+def _traction_load(mesh, element, dofs, patch, force) -> np.ndarray:
+    """(D,) N: the load vector of a uniform traction of total ``force`` (3,) N on the boundary
+    facets whose corners all satisfy ``patch``."""
+    from skfem import FacetBasis, LinearForm
+    from skfem.helpers import dot
+
+    boundary = mesh.boundary_facets()
+    corners = mesh.p[:, mesh.facets[:, boundary]]  # (3, 3 corners, B)
+    inside = np.ones(len(boundary), dtype=bool)
+    for corner in range(3):
+        inside &= _fixed_at(patch, corners[:, corner, :].T)
+    loaded = boundary[inside]
+    if len(loaded) == 0:
+        raise ValueError("no boundary triangle lies in the traction patch")
+    basis = FacetBasis(mesh, element, facets=loaded, dofs=dofs, intorder=2)
+    area = float(np.sum(basis.dx))
+    density = np.asarray(force, dtype=np.float64).reshape(3) / area
+
+    @LinearForm
+    def surface_load(v, w):
+        return dot(density[:, None, None] * np.ones_like(v[0]), v)
+
+    return surface_load.assemble(basis)
 
 
 def assemble_elasticity(
@@ -389,18 +454,19 @@ def assemble_elasticity(
         dofs: ``skfem.assembly.Dofs(mesh, element)``, D degrees of freedom.
         lame_lambda: λ, Pa.
         lame_mu: μ (shear modulus), Pa.
-        body_force: (3,) force per volume, N/m³ (ρ g).
+        body_force: (3,) force per volume, N/m³ (ρ g), or (3, K) for K load cases at once.
 
     Returns:
         stiffness: (D, D) CSR, N/m.
-        load: (D,) float64, N.
+        load: (D,) float64, N, or (D, K).
     """
     from skfem.assembly import CellBasis
 
-    body_force = np.asarray(body_force, dtype=np.float64).reshape(3)
+    body_force = np.asarray(body_force, dtype=np.float64)
+    forces = body_force.reshape(3, -1)
     n_dof = dofs.N
     rows, cols, values = [], [], []
-    load = np.zeros(n_dof)
+    load = np.zeros((n_dof, forces.shape[1]))
     n_elements = mesh.t.shape[1]
     for start in range(0, n_elements, _CHUNK):
         elements = np.arange(start, min(start + _CHUNK, n_elements))
@@ -414,17 +480,17 @@ def assemble_elasticity(
         dx = basis.dx  # (t, q) quadrature weight × |det J|, m³
         ke = 2.0 * lame_mu * np.einsum("iabtq,jabtq,tq->ijt", strain, strain, dx, optimize=True)
         ke += lame_lambda * np.einsum("itq,jtq,tq->ijt", trace, trace, dx, optimize=True)
-        fe = np.einsum("iatq,a,tq->it", value, body_force, dx, optimize=True)
+        fe = np.einsum("iatq,ak,tq->itk", value, forces, dx, optimize=True)
         element_dofs = basis.element_dofs  # (B, t)
         rows.append(np.broadcast_to(element_dofs[:, None, :], ke.shape).ravel())
         cols.append(np.broadcast_to(element_dofs[None, :, :], ke.shape).ravel())
         values.append(ke.ravel())
-        np.add.at(load, element_dofs.ravel(), fe.ravel())
+        np.add.at(load, element_dofs.ravel(), fe.reshape(-1, forces.shape[1]))
     stiffness = sp.coo_matrix(
         (np.concatenate(values), (np.concatenate(rows), np.concatenate(cols))),
         shape=(n_dof, n_dof),
     ).tocsr()
-    return stiffness, load
+    return stiffness, load.reshape((n_dof, *body_force.shape[1:]))
 
 
 def _fixed_nodes(fixed: FixedSpec, points: np.ndarray) -> np.ndarray:

@@ -4,9 +4,11 @@ The XPBD solver converges, as substeps shrink, to the equilibrium of the model's
 energies: links ``(1/2) k (|x_p - x_q| - l)^2`` and cluster volumes ``(1/2) K V (det F - 1)^2``.
 Linearised at rest these are ``(1/2) k (n . (u_p - u_q))^2`` and ``(1/2) (1/alpha) (sum_p D_p .
 u_p)^2`` (``d det F = tr dF = sum_p D_p . u_p``); this module assembles that stiffness and solves
-``K u = f`` for gravity with clamped points. It checks what the *model* means (its Young's
-modulus and Poisson ratio), independently of how far the dynamic solver has converged. The
-Laplacian term is left out (compare with ``laplacian_weight=0``).
+``K u = f`` for gravity with clamped points, or for a whole Simulation's set-up
+(:func:`equilibrium`: its gravity, loads and pins, soft ones as springs). It checks what the
+*model* means (its Young's modulus and Poisson ratio, what its pins hold), independently of how
+far the dynamic solver has converged. The Laplacian term is left out (compare with
+``laplacian_weight=0``).
 """
 
 from __future__ import annotations
@@ -69,6 +71,35 @@ def static_displacement(
     u = np.zeros(3 * model.point_count)
     u[free] = sla.spsolve(matrix[free][:, free].tocsc(), load.ravel()[free])
     return u.reshape(-1, 3)
+
+
+def equilibrium(sim, *, volume: bool = True) -> np.ndarray:
+    """(P, 3) displacement, m, of a ``metacut.Simulation``'s material points at the linearised
+    equilibrium of its set-up: gravity and the loads (``control.point_forces``), hard pins held
+    at their targets, soft pins as springs ``1 / compliance`` (N/m per axis) to their targets."""
+    model, control = sim.model, sim.control
+    points = model.point_count
+    load = model.point_masses[:, None] * np.asarray(control.gravity, dtype=np.float64)[None, :]
+    if control.point_forces.shape[0]:
+        load = load + control.point_forces
+    matrix = stiffness_matrix(model, volume=volume)
+    rest = model.point_rest_positions
+    offsets = control.pin_targets - rest[control.pin_points]
+    hard = control.pin_compliances == 0.0
+    soft = ~hard & np.isfinite(control.pin_compliances)
+    springs = np.zeros(points)
+    np.add.at(springs, control.pin_points[soft], 1.0 / control.pin_compliances[soft])
+    np.add.at(load, control.pin_points[soft], offsets[soft] / control.pin_compliances[soft, None])
+    matrix = matrix + sp.diags(np.repeat(springs, 3))
+    u = np.zeros((points, 3))
+    fixed = np.zeros(points, dtype=bool)
+    fixed[control.pin_points[hard]] = True
+    u[control.pin_points[hard]] = offsets[hard]
+    free = np.repeat(~fixed, 3)
+    rhs = load.ravel()[free] - matrix[free][:, ~free] @ u.ravel()[~free]
+    flat = u.ravel()
+    flat[free] = sla.spsolve(matrix[free][:, free].tocsc(), rhs)
+    return flat.reshape(-1, 3)
 
 
 def free_displacement(model: BodyModel, forces: np.ndarray) -> np.ndarray:

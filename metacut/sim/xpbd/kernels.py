@@ -33,14 +33,15 @@ TABLE_CONTACT = -2
 
 
 @njit(cache=True)
-def predict(x, v, x_prev, w, gravity, h):
-    """Symplectic Euler prediction of every free point; stores the start positions."""
+def predict(x, v, x_prev, w, gravity, point_forces, h):
+    """Symplectic Euler prediction of every free point under gravity (3,) m/s^2 and the
+    external point forces (P, 3) N (dead loads); stores the start positions."""
     for p in range(x.shape[0]):
         for k in range(3):
             x_prev[p, k] = x[p, k]
         if w[p] > 0.0:
             for k in range(3):
-                v[p, k] += h * gravity[k]
+                v[p, k] += h * (gravity[k] + w[p] * point_forces[p, k])
                 x[p, k] += h * v[p, k]
 
 
@@ -945,19 +946,23 @@ def update_velocities(x, x_prev, v, inv_h):
 
 
 @njit(cache=True)
-def damp_deformation(x, v, masses, w, point_shells, shell_count, factor, shell_sums):
+def damp_deformation(x, v, masses, w, point_shells, shell_count, pin_points, factor, shell_sums):
     """Damp each shell's velocities toward its rigid motion: ``v <- v_r + factor (v - v_r)``.
 
     ``v_r = v_cm + omega x (x - x_cm)`` with ``omega = I^-1 L``, fitted (mass-weighted) over the
-    shell's points, or over its pinned points only when it has any (a pinned body's only rigid
-    motion is that of its pins: a body hanging still is damped toward rest, not toward a
-    swing). A free shell keeps its linear and angular momentum and its rigid motion exactly.
-    ``shell_sums`` is a (shells, 22) work array.
+    shell's points, or over its hard-pinned points only when it has any (a pinned body's only
+    rigid motion is that of its pins: a body hanging still is damped toward rest, not toward a
+    swing). A shell held by soft pins only (``pin_points`` with ``w > 0``) is damped toward rest
+    (``v_r = 0``): its swing on the pins' springs is their deformation. A free shell keeps its
+    linear and angular momentum and its rigid motion exactly. ``shell_sums`` is a (shells, 22)
+    work array.
     """
     shell_sums[:, :] = 0.0
     for p in range(x.shape[0]):
         if w[p] == 0.0:
             shell_sums[point_shells[p], 19] = 1.0
+    for k in range(pin_points.shape[0]):
+        shell_sums[point_shells[pin_points[k]], 20] = 1.0
     for p in range(x.shape[0]):
         s = point_shells[p]
         if shell_sums[s, 19] > 0.0 and w[p] != 0.0:
@@ -1000,6 +1005,10 @@ def damp_deformation(x, v, masses, w, point_shells, shell_count, factor, shell_s
         shell_sums[s, 16] = ox
         shell_sums[s, 17] = oy
         shell_sums[s, 18] = oz
+        if shell_sums[s, 20] > 0.0 and shell_sums[s, 19] == 0.0:
+            for a in range(3):
+                shell_sums[s, 4 + a] = 0.0
+                shell_sums[s, 16 + a] = 0.0
     for p in range(x.shape[0]):
         if w[p] == 0.0:
             continue
@@ -1063,6 +1072,7 @@ def advance_frame(
     rest_spans,
     bulge,
     gravity,
+    point_forces,
     pin_points,
     pin_start,
     pin_end,
@@ -1164,7 +1174,7 @@ def advance_frame(
                     + tool_rotations[t, a, 1] * grasp_offsets[g, 1]
                     + tool_rotations[t, a, 2] * grasp_offsets[g, 2]
                 )
-        predict(x, v, x_prev, w, gravity, h)
+        predict(x, v, x_prev, w, gravity, point_forces, h)
         for k in range(pin_points.shape[0]):
             if pin_compliances[k] == 0.0:
                 for a in range(3):
@@ -1287,7 +1297,9 @@ def advance_frame(
         )
         update_velocities(x, x_prev, v, inv_h)
     if damping_rate > 0.0:
-        damp_deformation(x, v, masses, w, point_shells, shell_count, decay, shell_sums)
+        damp_deformation(
+            x, v, masses, w, point_shells, shell_count, pin_points, decay, shell_sums
+        )
     sphere_frames(
         x,
         cluster_offsets,

@@ -74,7 +74,7 @@ class SolverXPBD:
         self._link_work = np.empty((model.link_count, 8))
         self._rest_spans = _neighbor_spans(model, model.point_rest_positions)
         #: Pan's radius rule runs with volume preservation only.
-        self._bulge = bool(np.isfinite(model.volume_compliances).any())
+        self.radius_rule = bool(np.isfinite(model.volume_compliances).any())
         self._rest_dets = np.empty(spheres)
         self._laplacian_rest = np.empty((spheres, 3))
         kernels.rest_measures(
@@ -88,6 +88,7 @@ class SolverXPBD:
             self._rest_dets,
             self._laplacian_rest,
         )
+        self._no_forces = np.zeros((points, 3))
         self._tool_start: np.ndarray | None = None
         self._pin_start: np.ndarray | None = None
         self._sized: tuple[int, int, int] = (-1, -1, -1)
@@ -134,6 +135,7 @@ class SolverXPBD:
             state_out.tool_forces = np.zeros((tools, 3))
             state_out.tool_torques = np.zeros((tools, 3))
         table_on = control.table_height is not None
+        forces = self._point_forces(control)
         kernels.advance_frame(
             self._inv_masses,
             model.point_masses,
@@ -158,8 +160,9 @@ class SolverXPBD:
             model.laplacian_compliances,
             model.sphere_rest_radii,
             self._rest_spans,
-            self._bulge,
+            self.radius_rule,
             np.asarray(control.gravity, dtype=np.float64),
+            forces,
             control.pin_points,
             self._pin_start,
             control.pin_targets,
@@ -219,6 +222,18 @@ class SolverXPBD:
         np.copyto(self._pin_start, control.pin_targets)
         state_out.time = state_in.time + dt
 
+    def _point_forces(self, control: Control) -> np.ndarray:
+        """The control's (P, 3) point forces, N (zeros when it gives none)."""
+        forces = control.point_forces
+        if forces.shape[0] == 0:
+            return self._no_forces
+        if forces.shape != self._no_forces.shape or forces.dtype != np.float64:
+            raise SimulationError(
+                f"control.point_forces must be float64 of shape {self._no_forces.shape} (one row "
+                f"per material point) or (0, 3), got {forces.dtype} {forces.shape}"
+            )
+        return np.ascontiguousarray(forces)
+
     def scan(self, state: BodyState) -> tuple[int, int, int, float]:
         """The guard's look at ``state``: the first material point with a non-finite position
         and velocity (-1 where none), the fastest point and its squared speed, m^2/s^2."""
@@ -226,6 +241,39 @@ class SolverXPBD:
             state.point_positions, state.point_velocities
         )
         return int(bad_position), int(bad_velocity), int(fastest), float(speed_squared)
+
+    def elastic_energy(self, state: BodyState) -> float:
+        """J stored in the body's constraints at ``state``: links ``k (|x_p - x_q| - l)^2 / 2``,
+        cluster volumes and the global volume ``C^2 / (2 alpha)``, and the Laplacian
+        coordinates ``|C|^2 / (2 alpha)`` with the state's sphere rotations (the potential
+        whose minimum the solver approaches; numpy, not for every frame)."""
+        model = self.model
+        x = state.point_positions
+        span = x[model.link_points[:, 0]] - x[model.link_points[:, 1]]
+        stretch = np.sqrt(np.einsum("ij,ij->i", span, span)) - model.link_rest_lengths
+        energy = 0.5 * float(np.sum(stretch**2 / model.link_compliances))
+        owner = np.repeat(np.arange(model.sphere_count), np.diff(model.cluster_offsets))
+        terms = x[model.cluster_points][:, :, None] * model.cluster_shape[:, None, :]
+        gradients = np.zeros((model.sphere_count, 3, 3))
+        np.add.at(gradients, owner, terms)
+        change = np.linalg.det(gradients) - self._rest_dets
+        used = np.isfinite(model.volume_compliances)
+        energy += 0.5 * float(np.sum(change[used] ** 2 / model.volume_compliances[used]))
+        if np.isfinite(self.global_compliance):
+            total = float(np.sum(model.cluster_volumes * change))
+            energy += 0.5 * total**2 / self.global_compliance
+        centres = x[model.sphere_centre_points]
+        counts = np.diff(model.sphere_neighbor_offsets)
+        ring = np.repeat(np.arange(model.sphere_count), counts)
+        means = np.zeros((model.sphere_count, 3))
+        np.add.at(means, ring, centres[model.sphere_neighbor_indices])
+        means /= np.maximum(counts, 1)[:, None]
+        goal = np.einsum("sij,sj->si", state.sphere_rotations, self._laplacian_rest)
+        residual = centres - means - goal
+        used = np.isfinite(model.laplacian_compliances) & (counts > 0)
+        squared = np.einsum("ij,ij->i", residual, residual)
+        energy += 0.5 * float(np.sum(squared[used] / model.laplacian_compliances[used]))
+        return energy
 
     def update_frames(self, state: BodyState) -> None:
         """Recompute the sphere rotations (and, with volume preservation, Pan's radii) of
@@ -241,7 +289,7 @@ class SolverXPBD:
             model.sphere_neighbor_indices,
             model.sphere_rest_radii,
             self._rest_spans,
-            self._bulge,
+            self.radius_rule,
             state.sphere_quaternions,
             state.sphere_rotations,
             state.sphere_radii,
