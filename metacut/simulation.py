@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 
@@ -280,12 +281,13 @@ class Simulation:
         self.organ = organ
         self.material = Material() if material is None else material
         self.frame_dt = _positive("frame_dt", frame_dt, "s")
-        self.model: BodyModel = build_body(
+        self._free_model = build_body(
             organ,
             self.material,
             laplacian_weight=laplacian_weight,
             volume_preservation=volume_preservation,
         )
+        self.model: BodyModel = self._free_model
         self.solver = SolverXPBD(
             self.model,
             substeps=substeps,
@@ -404,6 +406,8 @@ class Simulation:
                 )
         pin = Pin(self, hold, compliance, region)
         self.pins.append(pin)
+        if pin.holds_surface:
+            self._hold_links()
         self._rebuild_pins()
         if pin.holds_surface:
             self._rebuild_skin_holds()
@@ -528,6 +532,18 @@ class Simulation:
         self.state.tool_forces = np.zeros((len(self.tools), 3))
         self.state.tool_torques = np.zeros((len(self.tools), 3))
         self.solver.reset()
+
+    def _hold_links(self) -> None:
+        """The model with the links crossing into hard region pins stiffened over their held
+        part (``Hold.link_scales``); the solver runs on it."""
+        scale = np.ones(self._free_model.link_count)
+        for pin in self.pins:
+            if pin.holds_surface:
+                scale = np.minimum(scale, pin.hold.link_scales)
+        self.model = replace(
+            self._free_model, link_compliances=self._free_model.link_compliances * scale
+        )
+        self.solver.model = self.model
 
     def _rebuild_pins(self) -> None:
         rest = self.model.point_rest_positions

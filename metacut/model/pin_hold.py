@@ -10,6 +10,12 @@ held volume's share, rigid over the part of the link inside the region. The atta
 zero-length, per axis (as the solver's pins are): one link along its direction would hold the
 point in one direction only, where a held neighbour's links hold it in all three.
 
+A link from a point held exactly to a free one stands for material partly inside the region,
+which does not strain: its compliance is scaled by the fraction of its length outside the region
+(never below ``HELD_LINK_FLOOR``), so that the crossing material is stiff over its held part.
+Without it a pulled organ could snap a big sphere's extent point linked into the clamp into a
+second equilibrium (a 3 cm pull on the default organ with 150 spheres: 1 cm left after release).
+
 A soft pin's compliance is for the whole pin: it is spread over the attachments in inverse
 proportion to the mass each stands for, in series with each attachment's own hold, so that the
 pin as a whole pulled by F moves by about F times the compliance.
@@ -28,6 +34,9 @@ from metacut.model.body import LINK_STIFFNESS_CALIBRATION, BodyModel
 #: quadrature resolves no less): its stiffness is at most SEGMENT_SAMPLES times the free link's.
 FREE_PART_FLOOR = 1.0 / SEGMENT_SAMPLES
 
+#: Shortest free part of a network link crossing into a hard pin's region (compliance scale).
+HELD_LINK_FLOOR = 0.5
+
 
 @dataclass(frozen=True, eq=False)
 class Hold:
@@ -38,11 +47,14 @@ class Hold:
         stiffness: (K,) float64, N/m per axis; inf where the point is held exactly.
         masses: (K,) float64, kg: the held material each attachment stands for (the point's
             own mass where it lies in the region).
+        link_scales: (L,) float64 factor on each network link's compliance while the pin holds
+            (1 for links that do not cross into the region), or None for none.
     """
 
     points: np.ndarray
     stiffness: np.ndarray
     masses: np.ndarray
+    link_scales: np.ndarray | None = None
 
     @property
     def count(self) -> int:
@@ -96,10 +108,18 @@ def region_hold(model: BodyModel, region: Region) -> Hold:
         / free_part
     )
     exact = np.flatnonzero(inside)
+    links = model.link_points
+    crossing = np.flatnonzero(inside[links[:, 0]] != inside[links[:, 1]])
+    link_scales = np.ones(model.link_count)
+    link_scales[crossing] = np.maximum(
+        1.0 - held_fractions(region, rest[links[crossing, 0]], rest[links[crossing, 1]]),
+        HELD_LINK_FLOOR,
+    )
     return Hold(
         points=np.concatenate([exact, free]).astype(np.int64),
         stiffness=np.concatenate([np.full(exact.size, np.inf), stiffness]),
         masses=np.concatenate([model.point_masses[exact], model.density * volume]),
+        link_scales=link_scales,
     )
 
 

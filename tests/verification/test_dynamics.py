@@ -148,15 +148,21 @@ def test_an_exploding_step_raises_and_keeps_the_last_good_state(small_organ):
 
 
 def test_a_soft_pin_carries_the_weight_through_its_compliance(small_organ):
+    """``compliance`` is the pin's as a whole (m/N): hanging from it, the organ's weight M g
+    moves the pin's material by about M g compliance. The attachments share the compliance in
+    inverse proportion to the mass each holds (``attachment_compliances``), so at rest
+    ``sum_i f_i = M g`` gives a hold-mass-weighted mean offset of ``M g compliance``, plus what
+    the attachments of spheres reaching into the box give way in series: measured 1.063 of it.
+    A shell held by soft pins only is damped toward rest, so it settles."""
     sim = mc.Simulation(small_organ, material=SOFT)
     rest = sim.model.point_rest_positions
     lower = rest.min(axis=0) - 1.0
     lower[1] = rest[:, 1].max() - 0.02
-    compliance = 0.05  # m/N per pinned point and axis
+    compliance = 5e-4  # m/N: about 7 mm under the organ's 14 N
     pin = sim.pin(region=mc.Box(lower, rest.max(axis=0) + 1.0), compliance=compliance)
     sim.step(300)
-    # At rest the K attachments hold the whole weight: sum_k (y_k - y_k0) / alpha = -M g, so
-    # their mean offset is -M g alpha / K whatever the organ's stiffness (measured to 0.15 %).
-    offset = (sim.point_positions()[pin.points] - rest[pin.points])[:, 1].mean()
-    expected = -sim.model.total_mass * 9.81 * compliance / pin.points.size
-    assert offset == pytest.approx(expected, rel=0.01)
+    assert sim.kinetic_energy() < 1e-12
+    moved = (sim.point_positions()[pin.points] - rest[pin.points])[:, 1]
+    offset = moved @ pin.hold.masses / pin.hold.masses.sum()
+    expected = -sim.model.total_mass * 9.81 * compliance
+    assert offset == pytest.approx(expected, rel=0.1)

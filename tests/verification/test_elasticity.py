@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import metacut as mc
-from tests.reference.network_static import static_displacement
+from tests.reference.network_static import equilibrium, static_displacement
 from tests.verification.conftest import box_organ
 
 STIFF = mc.Material(youngs_modulus=2.94e7, poisson_ratio=0.45, density=1000.0)
@@ -20,10 +20,8 @@ def _cantilever_ratio(width: float, spheres: int) -> float:
     organ = box_organ(LENGTH, THICKNESS, width, spheres=spheres)
     sim = mc.Simulation(organ, material=STIFF, laplacian_weight=0.0)
     rest = sim.model.point_rest_positions
-    pin = sim.pin(region=mc.Box(rest.min(axis=0) - 1.0, [CLAMP, 1.0, 1.0]))
-    fixed = np.zeros(len(rest), dtype=bool)
-    fixed[pin.points] = True
-    u = static_displacement(sim.model, fixed)
+    sim.pin(region=mc.Box(rest.min(axis=0) - 1.0, [CLAMP, 1.0, 1.0]))
+    u = equilibrium(sim)
     tip = rest[:, 0] > LENGTH - 0.05
     sag = -u[tip, 1].mean()
     # Free length beyond the clamp box; q = rho g A, I = w t^3 / 12.
@@ -103,7 +101,7 @@ def test_dynamic_solver_settles_at_the_model_equilibrium(small_organ):
     lower[1] = top
     sim.pin(region=mc.Box(lower, rest.max(axis=0) + 1.0))
     sim.step(180)
-    expected = static_displacement(sim.model, rest[:, 1] >= top, gravity=(0.0, -1.0, 0.0))
+    expected = equilibrium(sim)
     error = np.linalg.norm(sim.point_positions() - rest - expected) / np.linalg.norm(expected)
     # At tissue stiffness 4 substeps x 2 sweeps are close to converged; the rest is the
     # geometric nonlinearity and XPBD's residual (measured 0.11 on the SOFA liver).
