@@ -94,7 +94,10 @@ def test_a_soft_region_pin_spreads_its_compliance_over_what_it_holds(organ):
 @pytest.mark.parametrize(
     ("call", "message"),
     [
-        (lambda s: s.pin(region=mc.Box([5, 5, 5], [6, 6, 6])), r"pin region box .* holds no material"),
+        (
+            lambda s: s.pin(region=mc.Box([5, 5, 5], [6, 6, 6])),
+            r"pin region box .* holds no material",
+        ),
         (lambda s: s.pin(region=(0, 0, 0)), r"pin region must be a metacut.Box, metacut.Balls or"),
         (lambda s: s.pin(spheres=[]), r"pin spheres must be sphere indices in \[0, 60\), got 0"),
         (lambda s: s.pin(points=[0.5]), r"pin points must be material point indices"),

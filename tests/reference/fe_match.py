@@ -1,10 +1,10 @@
 """The sphere model's small-load response against finite elements with the user's clamp
 (test oracle).
 
-Both models are clamped by the same ``metacut.Box``, the way a finite-element user clamps a
-part: every finite-element node inside it is fixed (TetGen + scikit-fem,
+Both models are clamped by the same region (a ``metacut.Box``, or ``Balls``), the way a
+finite-element user clamps a part: every finite-element node inside it is fixed (TetGen + scikit-fem,
 :mod:`tests.reference.fe_sag`; with P2 the edge-midpoint nodes too), and the sphere model is
-pinned by ``Simulation.pin(region=box)``, which holds all the material in it
+pinned by ``Simulation.pin(region=clamp)``, which holds all the material in it
 (``metacut.model.pin_hold``). Nothing of the clamp is fitted to the model. Loads are small
 (gravity g/100, a traction of 0.01 N), so both stay linear. A traction is a ``SurfaceSpot``
 load in the model and a uniform traction of the same total force on the finite-element surface
@@ -45,14 +45,16 @@ def tip_spot(vertices: np.ndarray, *, axis: int, radius: float) -> mc.SurfaceSpo
     return mc.SurfaceSpot(vertices[np.argmax(vertices[:, axis])], radius)
 
 
-LoadCase = tuple[tuple[float, float, float], tuple[mc.SurfaceSpot, tuple[float, float, float]] | None]
+LoadCase = tuple[
+    tuple[float, float, float], tuple[mc.SurfaceSpot, tuple[float, float, float]] | None
+]
 """``(gravity (3,) m/s^2, (spot, force (3,) N) or None)``."""
 
 
 def compare_with_fe(
     organ: mc.Organ,
     material: mc.Material,
-    clamp: mc.Box,
+    clamp: mc.Box | mc.Balls,
     cases: Mapping[str, LoadCase],
     *,
     order: int = 2,

@@ -1297,9 +1297,7 @@ def advance_frame(
         )
         update_velocities(x, x_prev, v, inv_h)
     if damping_rate > 0.0:
-        damp_deformation(
-            x, v, masses, w, point_shells, shell_count, pin_points, decay, shell_sums
-        )
+        damp_deformation(x, v, masses, w, point_shells, shell_count, pin_points, decay, shell_sums)
     sphere_frames(
         x,
         cluster_offsets,
