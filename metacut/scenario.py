@@ -1,7 +1,8 @@
 """Scenario files: a TOML description of one headless simulation run, checked when loaded.
 
-A scenario names the organ, the material, the solver settings, gravity, how long to run, pinned
-boxes, an optional table and instruments driven by keyframes; ``docs/scenario.md`` lists every
+A scenario names the organ, the material, the solver settings, gravity, how long to run, pins
+(boxes or surface spots), loads with keyframed forces, an optional table and instruments driven
+by keyframes; ``docs/scenario.md`` lists every
 key. Units are SI (m, kg, s, Pa). A dimensioned number may also be written as a string with a
 unit (``"2 cm"``, ``"500 ms"``, ``"5 kPa"``, table ``UNITS``); any other string where a number
 belongs is refused.
@@ -50,6 +51,7 @@ UNITS: dict[str, dict[str, float]] = {
     "m/s^2": {"m/s^2": 1.0},
     "m/N": {"m/N": 1.0, "mm/N": 1e-3},
     "1/s": {"1/s": 1.0},
+    "N": {"N": 1.0, "mN": 1e-3},
 }
 """SI unit of a quantity -> the unit names a scenario string may use -> SI units per unit."""
 
@@ -106,18 +108,72 @@ class SolverSpec:
 
 
 @dataclass(frozen=True)
-class PinSpec:
-    """One ``[[pins]]`` box: the material inside is held in place.
+class RegionSpec:
+    """Where a pin holds or a load acts: a box (``lower``, ``upper``) or a surface spot
+    (``center``, ``radius``).
 
     Attributes:
-        lower: (3,) m, the box's lowest corner.
-        upper: (3,) m, the highest corner, every component > lower's.
-        compliance: m/N, >= 0; 0 is a hard pin, larger values a softer spring.
+        lower, upper: (3,) m, the box's lowest and highest corners (every component of upper
+            above lower's), or None for a spot.
+        center: (3,) m, a point on the surface, and radius: m, > 0; or None for a box.
     """
 
-    lower: Vector3
-    upper: Vector3
+    lower: Vector3 | None = None
+    upper: Vector3 | None = None
+    center: Vector3 | None = None
+    radius: float | None = None
+
+    def region(self) -> Any:
+        """The ``metacut.Box`` or ``metacut.SurfaceSpot``."""
+        from metacut.geometry.regions import Box, SurfaceSpot
+
+        if self.center is not None:
+            return SurfaceSpot(self.center, self.radius)
+        return Box(self.lower, self.upper)
+
+
+@dataclass(frozen=True)
+class PinSpec:
+    """One ``[[pins]]`` entry: the material in the region is held in place.
+
+    Attributes:
+        region: a box or a surface spot.
+        compliance: m/N of the pin as a whole, >= 0; 0 is a hard pin, larger values give way
+            by about force x compliance.
+    """
+
+    region: RegionSpec
     compliance: float = 0.0
+
+
+@dataclass(frozen=True)
+class LoadKeyframe:
+    """One ``[[loads.keyframes]]`` entry: the force (3,) N from ``time`` (s) on."""
+
+    time: float
+    force: Vector3
+
+
+@dataclass(frozen=True)
+class LoadSpec:
+    """One ``[[loads]]`` entry: a dead load on a region, its force following keyframes
+    (linear between them, held before the first and after the last).
+
+    Attributes:
+        name: metrics column prefix; letters, digits and '_'.
+        region: a box (a body force, by mass) or a surface spot (a traction, by area).
+        keyframes: at least one, in increasing time.
+    """
+
+    name: str
+    region: RegionSpec
+    keyframes: tuple[LoadKeyframe, ...]
+
+    def force_at(self, time: float) -> np.ndarray:
+        """(3,) float64, N: the force at ``time`` (s)."""
+        times = [frame.time for frame in self.keyframes]
+        forces = np.array([frame.force for frame in self.keyframes], dtype=np.float64)
+        return np.array([np.interp(time, times, forces[:, k]) for k in range(3)])
 
 
 @dataclass(frozen=True)
@@ -224,7 +280,8 @@ class Scenario:
             organ's own).
         solver: see :class:`SolverSpec`.
         gravity: (3,) m/s^2, y up.
-        pins: pinned boxes.
+        pins: pinned boxes and spots.
+        loads: dead loads with their keyframes.
         table: the table, or None.
         instruments: driven tools, in file order.
         key_lines: the line of each key in the file (:func:`toml_key_lines`), for messages.
@@ -239,6 +296,7 @@ class Scenario:
     solver: SolverSpec = SolverSpec()
     gravity: Vector3 = (0.0, -9.81, 0.0)
     pins: tuple[PinSpec, ...] = ()
+    loads: tuple[LoadSpec, ...] = ()
     table: TableSpec | None = None
     instruments: tuple[InstrumentSpec, ...] = ()
     key_lines: Mapping[KeyPath, int] = dataclasses.field(
@@ -557,11 +615,15 @@ _TOP_KEYS = (
     "material",
     "solver",
     "pins",
+    "loads",
     "table",
     "instruments",
 )
 _SOLVER_KEYS = ("frame_dt", "substeps", "iterations", "volume_preservation")
-_PIN_KEYS = ("lower", "upper", "compliance")
+_REGION_KEYS = ("lower", "upper", "center", "radius")
+_PIN_KEYS = (*_REGION_KEYS, "compliance")
+_LOAD_KEYS = ("name", *_REGION_KEYS, "keyframes")
+_LOAD_KEYFRAME_KEYS = ("time", "force")
 _TABLE_KEYS = ("height", "friction")
 _SIZE_KEYS = {
     InstrumentKind.GRASPER: ("jaw_radius",),
@@ -575,6 +637,8 @@ _EXAMPLES = {
     "duration": "duration = 2.0 (s) or frames = 120",
     "lower": "lower = [-0.02, 0.03, -0.02] (m)",
     "upper": "upper = [0.02, 0.05, 0.02] (m)",
+    "center": "center = [0.09, -0.01, 0.0] (m, on the surface)",
+    "force": "force = [0.0, 0.01, 0.0] (N)",
     "height": "height = -0.05 (m)",
     "kind": 'kind = "grasper" or kind = "probe"',
     "jaw_radius": "jaw_radius = 0.01 (m)",
@@ -789,6 +853,7 @@ class _ScenarioReader:
                 self.pin(("pins", i), pin)
                 for i, pin in enumerate(self.tables(("pins",), top.get("pins", [])))
             ),
+            loads=self.loads(top.get("loads", [])),
             table=None if "table" not in top else self.table_spec(top["table"]),
             instruments=instruments,
             key_lines=dict(self.lines),
@@ -847,8 +912,27 @@ class _ScenarioReader:
             ),
         )
 
-    def pin(self, key: KeyPath, value: dict[str, Any]) -> PinSpec:
-        section = self.table(key, value, _PIN_KEYS, required=("lower", "upper"))
+    def region(self, key: KeyPath, section: dict[str, Any]) -> RegionSpec:
+        """A box (``lower``, ``upper``) or a surface spot (``center``, ``radius``), not both."""
+        box = [name for name in ("lower", "upper") if name in section]
+        spot = [name for name in ("center", "radius") if name in section]
+        if box and spot:
+            raise self.error(
+                (*key, spot[0]),
+                f"given together with {box[0]}",
+                "give either lower and upper (a box) or center and radius (a surface spot)",
+            )
+        if spot:
+            for name in ("center", "radius"):
+                if name not in section:
+                    raise self.missing((*key, name))
+            return RegionSpec(
+                center=self.vector((*key, "center"), section["center"], "m"),
+                radius=self.number((*key, "radius"), section["radius"], "m", above=0.0),
+            )
+        for name in ("lower", "upper"):
+            if name not in section:
+                raise self.missing((*key, name))
         lower = self.vector((*key, "lower"), section["lower"], "m")
         upper = self.vector((*key, "upper"), section["upper"], "m")
         if not all(high > low for low, high in zip(lower, upper, strict=True)):
@@ -857,10 +941,63 @@ class _ScenarioReader:
                 f"every component must exceed lower's (lower {list(lower)}, upper {list(upper)})",
                 "give the box's lowest corner as lower and its highest as upper",
             )
+        return RegionSpec(lower=lower, upper=upper)
+
+    def pin(self, key: KeyPath, value: dict[str, Any]) -> PinSpec:
+        section = self.table(key, value, _PIN_KEYS)
         compliance = self.number(
             (*key, "compliance"), section.get("compliance", 0.0), "m/N", minimum=0.0
         )
-        return PinSpec(lower=lower, upper=upper, compliance=compliance)
+        return PinSpec(region=self.region(key, section), compliance=compliance)
+
+    def loads(self, value: Any) -> tuple[LoadSpec, ...]:
+        loads: list[LoadSpec] = []
+        for index, entry in enumerate(self.tables(("loads",), value)):
+            key: KeyPath = ("loads", index)
+            section = self.table(key, entry, _LOAD_KEYS)
+            if "keyframes" not in section:
+                raise self.error(
+                    (*key, "keyframes"),
+                    "missing",
+                    "add [[loads.keyframes]] tables with time and force (N)",
+                )
+            name = self.string((*key, "name"), section.get("name", f"load{index}"))
+            if not _INSTRUMENT_NAME.fullmatch(name):
+                raise self.error(
+                    (*key, "name"),
+                    f"name {name!r} is not usable in metrics column names",
+                    "start with a letter and use only letters, digits and '_'",
+                )
+            if any(other.name == name for other in loads):
+                raise self.error(
+                    (*key, "name"),
+                    f"name {name!r} is already used by another load",
+                    "give each load its own name",
+                )
+            frames_key = (*key, "keyframes")
+            entries = self.tables(frames_key, section["keyframes"])
+            if not entries:
+                raise self.error(frames_key, "is empty", "give at least one keyframe with a force")
+            frames: list[LoadKeyframe] = []
+            for number, frame in enumerate(entries):
+                frame_key = (*frames_key, number)
+                fields = self.table(
+                    frame_key, frame, _LOAD_KEYFRAME_KEYS, required=("time", "force")
+                )
+                time = self.number((*frame_key, "time"), fields["time"], "s", minimum=0.0)
+                if frames and time <= frames[-1].time:
+                    raise self.error(
+                        (*frame_key, "time"),
+                        f"keyframes out of time order: {time:g} s comes after "
+                        f"{frames[-1].time:g} s (keyframes[{number - 1}])",
+                        "list keyframes in strictly increasing time",
+                    )
+                force = self.vector((*frame_key, "force"), fields["force"], "N")
+                frames.append(LoadKeyframe(time=time, force=force))
+            loads.append(
+                LoadSpec(name=name, region=self.region(key, section), keyframes=tuple(frames))
+            )
+        return tuple(loads)
 
     def table_spec(self, value: Any) -> TableSpec:
         key = ("table",)

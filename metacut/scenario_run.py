@@ -51,10 +51,12 @@ METRIC_COLUMNS = (
     "surface_volume_m3",
     "volume_change_rel",
     "max_displacement_m",
+    "load_work_J",
 )
 """The first columns of ``metrics.csv``: frame number (from 1), simulated time at the end of
 the frame, kinetic energy, enclosed volume of the skinned surface, its change relative to rest,
-the largest distance of a surface vertex from its rest position."""
+the largest distance of a surface vertex from its rest position, the work the loads have done
+so far."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,7 +97,7 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, *, progress: bool = Tr
 
     Raises:
         OrganFileError: the scenario's organ file cannot be read.
-        ScenarioError: a pin box holds no material point of the organ.
+        ScenarioError: a pin or load region holds no material of the organ.
         SimulationError: the simulation refused the set-up, or a step failed; for a failed
             step the outputs up to it are written first.
     """
@@ -107,7 +109,7 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, *, progress: bool = Tr
     driver = scenario_driver(scenario, sim)
     rest_vertices = np.array(sim.surface_vertices(), dtype=np.float64)
     rest_volume = float(sim.surface_volume())
-    recorder = _Recorder(out / METRICS_FILE, scenario.instruments)
+    recorder = _Recorder(out / METRICS_FILE, scenario.instruments, scenario.loads)
     error: BaseException | None = None
     try:
         for _ in _frame_range(scenario, progress=progress):
@@ -152,8 +154,9 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, *, progress: bool = Tr
 
 
 def scenario_simulation(scenario: Scenario, *, progress: bool = False) -> Any:
-    """The scenario's Simulation: organ, material, solver, gravity, pins, table, and its
-    instruments as ``sim.tools[0:n]`` in file order, each at its first keyframe, jaws open.
+    """The scenario's Simulation: organ, material, solver, gravity, pins, loads (as
+    ``sim.loads[0:m]`` in file order, at their force at time 0), table, and its instruments as
+    ``sim.tools[0:n]`` in file order, each at its first keyframe, jaws open.
 
     Args:
         scenario: a loaded scenario.
@@ -161,18 +164,23 @@ def scenario_simulation(scenario: Scenario, *, progress: bool = False) -> Any:
 
     Raises:
         OrganFileError: the organ file cannot be read.
-        ScenarioError: a pin box holds no material point of the organ.
+        ScenarioError: a pin or load region holds no material of the organ.
         SimulationError: the simulation refuses a setting.
     """
-    from metacut.simulation import Box
-
     sim = _simulation(scenario, _organ(scenario, progress=progress))
     for index, pin in enumerate(scenario.pins):
         try:
-            sim.pin(region=Box(pin.lower, pin.upper), compliance=pin.compliance)
+            sim.pin(region=pin.region.region(), compliance=pin.compliance)
         except SimulationError as error:
             raise ScenarioError(
-                f"{scenario.where(('pins', index))}: {error}; move or enlarge the box"
+                f"{scenario.where(('pins', index))}: {error}; move or enlarge the region"
+            ) from None
+    for index, load in enumerate(scenario.loads):
+        try:
+            sim.add_load(region=load.region.region(), force=load.force_at(0.0))
+        except SimulationError as error:
+            raise ScenarioError(
+                f"{scenario.where(('loads', index))}: {error}; move or enlarge the region"
             ) from None
     if scenario.table is not None:
         sim.set_table(scenario.table.height, friction=scenario.table.friction)
@@ -191,33 +199,40 @@ def scenario_simulation(scenario: Scenario, *, progress: bool = False) -> Any:
 def scenario_driver(scenario: Scenario, sim: Any) -> ScenarioDriver:
     """The keyframe driver of ``sim`` (made by :func:`scenario_simulation`): call it with the
     simulation just before each ``sim.step()``."""
-    return ScenarioDriver(scenario, sim.tools[: len(scenario.instruments)])
+    return ScenarioDriver(
+        scenario, sim.tools[: len(scenario.instruments)], sim.loads[: len(scenario.loads)]
+    )
 
 
 class ScenarioDriver:
-    """Sets the instruments for the coming frame from their keyframes.
+    """Sets the instruments and loads for the coming frame from their keyframes.
 
     Called with the simulation before each step, at frame ``k = sim.frame`` (so a
     ``sim.reset()`` replays the scenario from its start): every grasper takes the jaw state of
     its keyframes at ``t = k * frame_dt`` (closing or opening if it differs), then every tool
-    is sent to its pose at ``t + frame_dt``, the pose the solver moves it to during the step.
+    is sent to its pose at ``t + frame_dt``, the pose the solver moves it to during the step,
+    and every load takes its force at the frame's middle, ``t + frame_dt / 2`` (held over the
+    frame: the impulse of a force ramp is then exact).
 
     Attributes:
         scenario: the scenario.
         tools: the simulation's tools, one per instrument in scenario order.
+        loads: the simulation's loads, one per scenario load in order.
         events: one dict per jaw action: ``instrument``, ``time_s``, ``action`` and, for a
             close, ``points`` (material points captured).
         warnings: sentences about actions that did nothing (a grasper closing on no material).
     """
 
-    def __init__(self, scenario: Scenario, tools: Sequence[Any]) -> None:
-        if len(tools) != len(scenario.instruments):
+    def __init__(self, scenario: Scenario, tools: Sequence[Any], loads: Sequence[Any] = ()) -> None:
+        if len(tools) != len(scenario.instruments) or len(loads) != len(scenario.loads):
             raise SimulationError(
-                f"the scenario has {len(scenario.instruments)} instruments but the simulation "
-                f"{len(tools)} tools; build it with scenario_simulation"
+                f"the scenario has {len(scenario.instruments)} instruments and "
+                f"{len(scenario.loads)} loads but the simulation {len(tools)} tools and "
+                f"{len(loads)} loads; build it with scenario_simulation"
             )
         self.scenario = scenario
         self.tools = list(tools)
+        self.loads = list(loads)
         self.events: list[dict[str, Any]] = []
         self.warnings: list[str] = []
 
@@ -233,6 +248,10 @@ class ScenarioDriver:
             if spec.kind is InstrumentKind.GRASPER and spec.closed_at(now) != tool.is_closed:
                 self._act(spec, tool, now=now)
             _move(tool, spec, after)
+        for spec, load in zip(self.scenario.loads, self.loads, strict=True):
+            force = spec.force_at(0.5 * (now + after))
+            if not np.array_equal(force, load.force):
+                load.force = force
 
     def _act(self, spec: InstrumentSpec, tool: Any, *, now: float) -> None:
         event: dict[str, Any] = {"instrument": spec.name, "time_s": now}
@@ -298,8 +317,11 @@ def _frame_range(scenario: Scenario, *, progress: bool) -> Any:
 class _Recorder:
     """Streams metrics rows into a hidden part file; ``close`` renames it to ``path``."""
 
-    def __init__(self, path: Path, instruments: Sequence[InstrumentSpec]) -> None:
+    def __init__(
+        self, path: Path, instruments: Sequence[InstrumentSpec], loads: Sequence[Any]
+    ) -> None:
         self.path = path
+        self.load_names = [spec.name for spec in loads]
         self.part = path.with_name(f".{path.name}.part")
         self.instruments = instruments
         self.stream: IO[str] = open(self.part, "w", newline="", encoding="utf-8")  # noqa: SIM115
@@ -317,6 +339,8 @@ class _Recorder:
             names += [f"{spec.name}_force_{axis}_N" for axis in "xyz"] + [f"{spec.name}_force_N"]
             if spec.kind is InstrumentKind.GRASPER:
                 names.append(f"{spec.name}_closed")
+        for name in self.load_names:
+            names += [f"{name}_force_{axis}_N" for axis in "xyz"]
         return [*names, "frame_ms", *(f"{stage}_ms" for stage in self.stages)]
 
     def add(
@@ -341,6 +365,7 @@ class _Recorder:
             "surface_volume_m3": volume,
             "volume_change_rel": volume / rest_volume - 1.0,
             "max_displacement_m": float(np.linalg.norm(vertices - rest_vertices, axis=1).max()),
+            "load_work_J": float(sim.load_work),
         }
         for spec, tool, jaws_closed in zip(
             self.instruments, driver.tools, driver.closed, strict=True
@@ -353,6 +378,9 @@ class _Recorder:
             self.peak_force[spec.name] = max(self.peak_force[spec.name], magnitude)
             if spec.kind is InstrumentKind.GRASPER:
                 row[f"{spec.name}_closed"] = int(jaws_closed)
+        for name, load in zip(self.load_names, driver.loads, strict=True):
+            for axis, component in zip("xyz", load.force, strict=True):
+                row[f"{name}_force_{axis}_N"] = float(component)
         row["frame_ms"] = frame_ms
         for stage in self.stages:
             row[f"{stage}_ms"] = float(timers.get(stage, math.nan))
@@ -421,6 +449,7 @@ def _summary(
         "final_volume_change_rel": last.get("volume_change_rel"),
         "final_max_displacement_m": last.get("max_displacement_m"),
         "final_kinetic_energy_J": last.get("kinetic_energy_J"),
+        "final_load_work_J": last.get("load_work_J"),
         "final_instrument_forces_N": {
             spec.name: [last[f"{spec.name}_force_{a}_N"] for a in "xyz"] if last else None
             for spec in scenario.instruments

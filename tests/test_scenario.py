@@ -56,6 +56,16 @@ lower = ["-10 cm", 0.03, -0.1]
 upper = [0.1, 0.1, 0.1]
 compliance = 1e-4
 
+[[pins]]
+center = [0.09, -0.01, 0.0]
+radius = "15 mm"
+
+[[loads]]
+name = "push"
+center = [0.0, 0.0, 0.09]
+radius = 0.01
+keyframes = [{ time = 0.0, force = [0, 0, 0] }, { time = 0.2, force = [0, "10 mN", 0] }]
+
 [table]
 height = -0.05
 friction = 0.3
@@ -111,8 +121,16 @@ def test_a_complete_scenario_loads_in_si_units(tmp_path):
     assert scenario.material.youngs_modulus == 4000.0
     assert scenario.material.density == 1060.0
     assert scenario.solver.substeps == 3 and scenario.solver.volume_preservation is False
-    assert scenario.pins[0].lower == (-0.1, 0.03, -0.1)
+    assert scenario.pins[0].region.lower == (-0.1, 0.03, -0.1)
+    assert scenario.pins[0].region.center is None
     assert scenario.pins[0].compliance == 1e-4
+    spot = scenario.pins[1].region
+    assert spot.center == (0.09, -0.01, 0.0) and spot.radius == pytest.approx(0.015)
+    (load,) = scenario.loads
+    assert load.name == "push" and load.region.radius == 0.01
+    assert [frame.force for frame in load.keyframes] == [(0.0, 0.0, 0.0), (0.0, 0.01, 0.0)]
+    assert load.force_at(0.1) == pytest.approx([0.0, 0.005, 0.0])
+    assert load.force_at(1.0) == pytest.approx([0.0, 0.01, 0.0])
     assert scenario.table is not None and scenario.table.friction == 0.3
     grasper, probe = scenario.instruments
     assert grasper.name == "left" and grasper.kind is InstrumentKind.GRASPER
@@ -323,6 +341,49 @@ ERRORS = [
         MINIMAL + "[[pins]]\nlower = [0, 0, 0]\n",
         "scenario FILE, line 3, pins[0].upper: missing; add upper = [0.02, 0.05, 0.02] (m)",
         id="pin-missing-upper",
+    ),
+    pytest.param(
+        MINIMAL + "[[pins]]\nlower = [0, 0, 0]\nupper = [1, 1, 1]\nradius = 0.01\n",
+        "scenario FILE, line 6, pins[0].radius: given together with lower; give either lower "
+        "and upper (a box) or center and radius (a surface spot)",
+        id="pin-box-and-spot",
+    ),
+    pytest.param(
+        MINIMAL + "[[pins]]\ncenter = [0, 0, 0]\n",
+        "scenario FILE, line 3, pins[0].radius: missing; add radius = 0.005 (m)",
+        id="spot-missing-radius",
+    ),
+    pytest.param(
+        MINIMAL + "[[pins]]\ncenter = [0, 0, 0]\nradius = -0.01\n",
+        "scenario FILE, line 5, pins[0].radius: must be > 0 m, got -0.01 m; change the value",
+        id="spot-negative-radius",
+    ),
+    pytest.param(
+        MINIMAL + "[[loads]]\ncenter = [0, 0, 0]\nradius = 0.01\n",
+        "scenario FILE, line 3, loads[0].keyframes: missing; add [[loads.keyframes]] tables "
+        "with time and force (N)",
+        id="load-without-keyframes",
+    ),
+    pytest.param(
+        MINIMAL + "[[loads]]\ncenter = [0, 0, 0]\nradius = 0.01\n"
+        "keyframes = [{ time = 0.5, force = [0, 1, 0] }, { time = 0.5, force = [0, 2, 0] }]\n",
+        "scenario FILE, line 6, loads[0].keyframes[1].time: keyframes out of time order: 0.5 s "
+        "comes after 0.5 s (keyframes[0]); list keyframes in strictly increasing time",
+        id="load-keyframes-out-of-order",
+    ),
+    pytest.param(
+        MINIMAL + "[[loads]]\nlower = [0, 0, 0]\nupper = [1, 1, 1]\n"
+        'keyframes = [{ time = 0, force = [0, "1 kN", 0] }]\n',
+        "scenario FILE, line 6, loads[0].keyframes[0].force[1]: unknown unit 'kN' for a value in "
+        "N; did you mean 'N'? use one of: N, mN",
+        id="load-force-unit",
+    ),
+    pytest.param(
+        MINIMAL + "[[loads]]\nlower = [0, 0, 0]\nupper = [1, 1, 1]\n"
+        "keyframes = [{ time = 0, force = [0, nan, 0] }]\n",
+        "scenario FILE, line 6, loads[0].keyframes[0].force[1]: must be finite, got nan; write a "
+        "finite number",
+        id="load-force-nan",
     ),
     pytest.param(
         MINIMAL + "[[pins]]\nlower = [0, 0, 0]\nupper = [1, 1, 1]\ncompliance = -1\n",
@@ -643,19 +704,38 @@ class FakeTool:
         self.force = np.array([0.0, 0.0, 0.0])
 
 
+class FakeLoad:
+    """Logs each force it is given."""
+
+    def __init__(self, log: list, force) -> None:
+        self.log, self.force = log, np.asarray(force, dtype=np.float64)
+        self.log.append(("load", tuple(self.force)))
+
+    def __setattr__(self, name, value) -> None:
+        if name == "force" and hasattr(self, "force"):
+            self.log.append(("load", tuple(np.asarray(value, dtype=np.float64))))
+        super().__setattr__(name, np.asarray(value, dtype=np.float64) if name == "force" else value)
+
+
 class FakeSimulation:
     """Moves the surface by the frame number in mm; fails at ``fail_at`` (a frame from 1)."""
 
     def __init__(self, organ, log: list, *, fail_at: int | None = None) -> None:
         self.organ, self.rest, self.log, self.fail_at = organ, organ.surface.vertices, log, fail_at
         self.tools: list[FakeTool] = []
+        self.loads: list[FakeLoad] = []
         self.frame, self.time, self.dt = 0, 0.0, 0.1
         self.timers: dict[str, float] = {}
+        self.load_work = 0.0
 
     def pin(self, *, region, compliance):
         if region.lower[0] > 1.0:
             raise SimulationError("pin box [2.0, 0.0, 0.0]..[3.0, 1.0, 1.0] m holds no point")
         self.log.append(("pin", compliance))
+
+    def add_load(self, *, region, force):
+        self.loads.append(FakeLoad(self.log, force))
+        return self.loads[-1]
 
     def set_table(self, height, *, friction):
         self.log.append(("table", height, friction))
@@ -752,15 +832,16 @@ def test_runner_drives_the_tools_then_steps_and_writes_every_output(tmp_path, fa
 
     rows = list(csv.DictReader(result.metrics_path.open()))
     assert len(rows) == 4 and result.frames == 4
-    assert list(rows[0])[:6] == [
+    assert list(rows[0])[:7] == [
         "frame",
         "time_s",
         "kinetic_energy_J",
         "surface_volume_m3",
         "volume_change_rel",
         "max_displacement_m",
+        "load_work_J",
     ]
-    assert list(rows[0])[6:] == [
+    assert list(rows[0])[7:] == [
         "grasper0_force_x_N",
         "grasper0_force_y_N",
         "grasper0_force_z_N",
@@ -859,8 +940,25 @@ def test_a_pin_box_off_the_organ_names_the_scenario_line(tmp_path, fake_run):
         run_scenario(load_scenario(path), tmp_path / "out", progress=False)
     assert str(info.value) == (
         f"scenario {path}, line 17, pins[0]: pin box [2.0, 0.0, 0.0]..[3.0, 1.0, 1.0] m holds no "
-        "point; move or enlarge the box"
+        "point; move or enlarge the region"
     )
+
+
+def test_loads_take_their_keyframed_force_at_each_frames_middle(tmp_path, fake_run):
+    log, _ = fake_run
+    text = FAKE_SCENARIO + (
+        "[[loads]]\nname = 'lift'\ncenter = [0, 0, 0]\nradius = 0.01\nkeyframes = [\n"
+        "  { time = 0.0, force = [0, 0, 0] }, { time = 0.2, force = [0, 0.02, 0] },\n]\n"
+    )
+    result = run_scenario(parse_scenario(text), tmp_path, progress=False)
+    forces = [entry[1][1] for entry in log if entry[0] == "load"]
+    # Set up at its force at 0 s, then the force at 0.05, 0.15, 0.25 (held) and 0.35 s.
+    assert forces == pytest.approx([0.0, 0.005, 0.015, 0.02])
+    rows = list(csv.DictReader(result.metrics_path.open()))
+    assert [float(row["lift_force_y_N"]) for row in rows] == pytest.approx(
+        [0.005, 0.015, 0.02, 0.02]
+    )
+    assert "load_work_J" in rows[0] and result.summary["final_load_work_J"] == 0.0
 
 
 def test_the_driver_follows_sim_frame_so_a_reset_replays_the_scenario(fake_run):
@@ -878,8 +976,8 @@ def test_the_driver_follows_sim_frame_so_a_reset_replays_the_scenario(fake_run):
     assert log[:2] == [("g", "close"), ("g", "move", (0.0, -0.01, 0.0), False)]
     assert driver.closed == [True, False]
     assert [event["action"] for event in driver.events] == ["close", "open", "close"]
-    with pytest.raises(SimulationError, match="the scenario has 2 instruments but the simulation"):
-        scenario_driver(scenario, SimpleNamespace(tools=sim.tools[:1]))
+    with pytest.raises(SimulationError, match="the scenario has 2 instruments and 0 loads but"):
+        scenario_driver(scenario, SimpleNamespace(tools=sim.tools[:1], loads=[]))
 
 
 # --- the command line ---------------------------------------------------------------------
@@ -937,7 +1035,7 @@ def test_cli_run_user_errors_exit_2_without_a_traceback(
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "scenarios"
 
 
-@pytest.mark.parametrize("name", ["hanging_liver_grasp", "table_probe"])
+@pytest.mark.parametrize("name", ["hanging_liver_grasp", "table_probe", "ligament_push"])
 def test_example_scenarios_run_headless(name, tmp_path):
     """Each example, with the real Simulation and the default organ, for 5 frames."""
     scenario = load_scenario(EXAMPLES / f"{name}.toml")
