@@ -4,12 +4,14 @@
     python bench/deform.py --mesh M.obj --scale 1 # another mesh
     python bench/deform.py --no-cold              # skip the empty-cache compile measurement
 
-The organ hangs from its top 2 cm; a grasper closes on its lowest points and pulls them 3 cm
-down and sideways while frames are timed (1/60 s of simulated time each, default 4 substeps x 2
-iterations). The same run is repeated with the surface subdivided to about 100 000 triangles
-(keys with a ``_100k`` suffix). ``jit_compile_s_cold`` is the first frame in a new process with
-an empty numba cache; ``first_frame_s_warm`` is import to first finished frame in a new process
-with a warm cache. Prints one JSON object with ``--json``; never asserts.
+The organ hangs from its top 2 cm (a hard Box pin, which holds all the material in it); a
+constant 0.05 N load pushes on the surface within 1.5 cm of its max-x vertex; a grasper closes
+on its lowest points and pulls them 3 cm down and sideways while frames are timed (1/60 s of
+simulated time each, default 4 substeps x 2 iterations). The same run is repeated with the
+surface subdivided to about 100 000 triangles (keys with a ``_100k`` suffix).
+``jit_compile_s_cold`` is the first frame in a new process with an empty numba cache;
+``first_frame_s_warm`` is import to first finished frame in a new process with a warm cache.
+Prints one JSON object with ``--json``; never asserts.
 """
 
 from __future__ import annotations
@@ -79,6 +81,9 @@ def _grasp_run(organ, args: argparse.Namespace) -> dict[str, float]:
     lower = rest.min(axis=0) - 1.0
     lower[1] = rest[:, 1].max() - 0.02
     sim.pin(region=mc.Box(lower, rest.max(axis=0) + 1.0))
+    vertices = organ.surface.vertices
+    side = mc.SurfaceSpot(vertices[np.argmax(vertices[:, 0])], 0.015)
+    sim.add_load(region=side, force=(0.0, 0.05, 0.0))
     bottom = rest[np.argmin(rest[:, 1])]
     grasper = sim.add_grasper(jaw_radius=0.015, position=bottom)
     grasper.close()
@@ -101,6 +106,7 @@ def _grasp_run(organ, args: argparse.Namespace) -> dict[str, float]:
         "surface_faces": int(organ.surface.face_count),
         "material_points": sim.model.point_count,
         "links": sim.model.link_count,
+        "pin_attachments": int(sim.control.pin_points.size),
     }
 
 

@@ -336,7 +336,7 @@ def _view_simulation(args: argparse.Namespace) -> tuple[Any, Any, Any]:
 
 def _hang_from_top(sim: Any) -> None:
     """Pin the material in the middle half (x, z) of the organ's highest tenth."""
-    from metacut.simulation import Box
+    from metacut.geometry.regions import Box
 
     rest = sim.model.point_rest_positions
     low, high = rest.min(axis=0), rest.max(axis=0)

@@ -46,9 +46,9 @@ def clamped_liver(sofa_liver) -> dict[str, dict[str, float]]:
 
 @pytest.mark.parametrize("case", ["gravity", "traction"])
 def test_sofa_liver_clamped_at_its_end_matches_finite_elements(clamped_liver, case):
-    """Measured (500 spheres): gravity 0.140 / 1.09 at equilibrium and 0.186 / 1.15 for XPBD
-    4 x 2; traction 0.107 / 1.04 and 0.144 / 1.10. With 150 and 1000 spheres the equilibrium
-    reads 0.148 / 0.90 and 0.116 / 1.07 (gravity), 0.171 / 0.85 and 0.101 / 1.05 (traction).
+    """Measured (500 spheres): gravity 0.132 / 1.07 at equilibrium and 0.174 / 1.14 for XPBD
+    4 x 2; traction 0.100 / 1.03 and 0.134 / 1.09. With 150 and 1000 spheres the equilibrium
+    reads 0.153 / 0.89 and 0.109 / 1.06 (gravity), 0.175 / 0.85 and 0.094 / 1.04 (traction).
     Before pins held their material (the box's points only): 0.91 / 1.84."""
     result = clamped_liver[case]
     assert result["clamped_vertex_max_move_m"] < 1e-9
@@ -59,10 +59,11 @@ def test_sofa_liver_clamped_at_its_end_matches_finite_elements(clamped_liver, ca
 
 def test_sofa_tongue_clamped_at_its_root_matches_finite_elements(shared_data):
     """The tongue (5 x 4 x 9 cm, a real UV unwrap) clamped over the 15 % of its length at its
-    root (the thick end, max z). Measured: 0.085 / 1.04 at equilibrium. The real-time solver
+    root (the thick end, max z). Measured: 0.069 / 0.99 at equilibrium. The real-time solver
     at its default 4 substeps x 2 sweeps is not converged on this small organ (its small
-    spheres' links are stiff for the substep): it reads 0.34 / 1.33, 1.27x its own
-    equilibrium; 8 substeps read 0.06 from the equilibrium, so that is what is checked here."""
+    spheres' links are stiff for the substep): it reads 0.27 / 1.26, 1.27x its own
+    equilibrium (1000 spheres: 0.50 / 1.49); 8 substeps settle within 0.06 of the equilibrium,
+    so that is what is checked here."""
     tongue = mc.build_organ(
         shared_data / "sofa" / "tongue.obj", scale=0.03, spheres=500, seed=1, quiet=True
     )
