@@ -370,9 +370,10 @@ class Simulation:
         ``points`` (indices into ``point_positions()``). Exactly one of the three.
 
         A hard pin by region holds all the material in it: every point inside exactly, the
-        free points of spheres that reach into it in proportion to the held part of their ball
-        (``metacut.model.pin_hold``), and every surface vertex inside exactly; the body acts as
-        clamped at the region's boundary (docs/deformation.md, "Pins hold material").
+        free points of spheres whose material reaches into it through that held material
+        (``metacut.model.pin_hold``), the links crossing into it over their held part, and
+        every surface vertex inside exactly; the body acts as clamped at the region's boundary
+        (docs/deformation.md, "Pins hold material").
 
         Args:
             region: ``Box``, ``Balls`` or ``SurfaceSpot``, m.
