@@ -23,7 +23,7 @@ import json
 import math
 import re
 import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
@@ -961,43 +961,65 @@ class _ScenarioReader:
                     "missing",
                     "add [[loads.keyframes]] tables with time and force (N)",
                 )
-            name = self.string((*key, "name"), section.get("name", f"load{index}"))
-            if not _INSTRUMENT_NAME.fullmatch(name):
-                raise self.error(
-                    (*key, "name"),
-                    f"name {name!r} is not usable in metrics column names",
-                    "start with a letter and use only letters, digits and '_'",
-                )
-            if any(other.name == name for other in loads):
-                raise self.error(
-                    (*key, "name"),
-                    f"name {name!r} is already used by another load",
-                    "give each load its own name",
-                )
-            frames_key = (*key, "keyframes")
-            entries = self.tables(frames_key, section["keyframes"])
-            if not entries:
-                raise self.error(frames_key, "is empty", "give at least one keyframe with a force")
-            frames: list[LoadKeyframe] = []
-            for number, frame in enumerate(entries):
-                frame_key = (*frames_key, number)
-                fields = self.table(
-                    frame_key, frame, _LOAD_KEYFRAME_KEYS, required=("time", "force")
-                )
-                time = self.number((*frame_key, "time"), fields["time"], "s", minimum=0.0)
-                if frames and time <= frames[-1].time:
-                    raise self.error(
-                        (*frame_key, "time"),
-                        f"keyframes out of time order: {time:g} s comes after "
-                        f"{frames[-1].time:g} s (keyframes[{number - 1}])",
-                        "list keyframes in strictly increasing time",
-                    )
-                force = self.vector((*frame_key, "force"), fields["force"], "N")
-                frames.append(LoadKeyframe(time=time, force=force))
-            loads.append(
-                LoadSpec(name=name, region=self.region(key, section), keyframes=tuple(frames))
+            name = self.column_name(
+                key, section, f"load{index}", [load.name for load in loads], "load"
             )
+            keyframes = self.keyframe_series(
+                (*key, "keyframes"), section["keyframes"], self.load_keyframe, "force"
+            )
+            loads.append(LoadSpec(name=name, region=self.region(key, section), keyframes=keyframes))
         return tuple(loads)
+
+    def load_keyframe(self, key: KeyPath, value: dict[str, Any]) -> LoadKeyframe:
+        section = self.table(key, value, _LOAD_KEYFRAME_KEYS, required=("time", "force"))
+        return LoadKeyframe(
+            time=self.number((*key, "time"), section["time"], "s", minimum=0.0),
+            force=self.vector((*key, "force"), section["force"], "N"),
+        )
+
+    def column_name(
+        self,
+        key: KeyPath,
+        section: dict[str, Any],
+        default: str,
+        taken: Sequence[str],
+        what: str,
+    ) -> str:
+        """An instrument's or load's ``name``: usable in metrics columns and not yet taken."""
+        name = self.string((*key, "name"), section.get("name", default))
+        if not _INSTRUMENT_NAME.fullmatch(name):
+            raise self.error(
+                (*key, "name"),
+                f"name {name!r} is not usable in metrics column names",
+                "start with a letter and use only letters, digits and '_'",
+            )
+        if name in taken:
+            raise self.error(
+                (*key, "name"),
+                f"name {name!r} is already used by another {what}",
+                f"give each {what} its own name",
+            )
+        return name
+
+    def keyframe_series(
+        self, key: KeyPath, value: Any, read: Callable[[KeyPath, dict[str, Any]], Any], what: str
+    ) -> tuple[Any, ...]:
+        """Keyframes read one by one with ``read``, at least one, in strictly increasing time."""
+        entries = self.tables(key, value)
+        if not entries:
+            raise self.error(key, "is empty", f"give at least one keyframe with time and {what}")
+        frames: list[Any] = []
+        for index, entry in enumerate(entries):
+            frame = read((*key, index), entry)
+            if frames and frame.time <= frames[-1].time:
+                raise self.error(
+                    (*key, index, "time"),
+                    f"keyframes out of time order: {frame.time:g} s comes after "
+                    f"{frames[-1].time:g} s (keyframes[{index - 1}])",
+                    "list keyframes in strictly increasing time",
+                )
+            frames.append(frame)
+        return tuple(frames)
 
     def table_spec(self, value: Any) -> TableSpec:
         key = ("table",)
@@ -1015,17 +1037,13 @@ class _ScenarioReader:
     def instruments(self, value: Any) -> tuple[InstrumentSpec, ...]:
         instruments: list[InstrumentSpec] = []
         for index, entry in enumerate(self.tables(("instruments",), value)):
-            instrument = self.instrument(("instruments", index), entry)
-            if any(other.name == instrument.name for other in instruments):
-                raise self.error(
-                    ("instruments", index, "name"),
-                    f"name {instrument.name!r} is already used by another instrument",
-                    "give each instrument its own name",
-                )
-            instruments.append(instrument)
+            taken = [other.name for other in instruments]
+            instruments.append(self.instrument(("instruments", index), entry, taken))
         return tuple(instruments)
 
-    def instrument(self, key: KeyPath, value: dict[str, Any]) -> InstrumentSpec:
+    def instrument(
+        self, key: KeyPath, value: dict[str, Any], taken: Sequence[str]
+    ) -> InstrumentSpec:
         section = self.table(key, value, _INSTRUMENT_KEYS, required=("kind",))
         kind_text = self.string((*key, "kind"), section["kind"])
         if kind_text not in tuple(InstrumentKind):
@@ -1060,32 +1078,14 @@ class _ScenarioReader:
                 "friction is a probe key; a grasper holds what it captures",
                 "remove friction",
             )
-        name = self.string((*key, "name"), section.get("name", f"{kind.value}{key[-1]}"))
-        if not _INSTRUMENT_NAME.fullmatch(name):
-            raise self.error(
-                (*key, "name"),
-                f"name {name!r} is not usable in metrics column names",
-                "start with a letter and use only letters, digits and '_'",
-            )
-        keyframes = self.keyframes((*key, "keyframes"), section["keyframes"], kind)
+        name = self.column_name(key, section, f"{kind.value}{key[-1]}", taken, "instrument")
+        keyframes = self.keyframe_series(
+            (*key, "keyframes"),
+            section["keyframes"],
+            lambda frame_key, entry: self.keyframe(frame_key, entry, kind),
+            "position",
+        )
         return InstrumentSpec(name=name, kind=kind, keyframes=keyframes, **sizes)
-
-    def keyframes(self, key: KeyPath, value: Any, kind: InstrumentKind) -> tuple[Keyframe, ...]:
-        entries = self.tables(key, value)
-        if not entries:
-            raise self.error(key, "is empty", "give at least one keyframe with time and position")
-        frames: list[Keyframe] = []
-        for index, entry in enumerate(entries):
-            frame = self.keyframe((*key, index), entry, kind)
-            if frames and frame.time <= frames[-1].time:
-                raise self.error(
-                    (*key, index, "time"),
-                    f"keyframes out of time order: {frame.time:g} s comes after "
-                    f"{frames[-1].time:g} s (keyframes[{index - 1}])",
-                    "list keyframes in strictly increasing time",
-                )
-            frames.append(frame)
-        return tuple(frames)
 
     def keyframe(self, key: KeyPath, value: dict[str, Any], kind: InstrumentKind) -> Keyframe:
         section = self.table(key, value, _KEYFRAME_KEYS, required=("time", "position"))

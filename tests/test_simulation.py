@@ -52,11 +52,16 @@ def test_pins_by_box_spheres_or_points(organ):
     assert np.array_equal(sim.point_positions()[[2, 7]], rest[[2, 7]])
 
 
+def _top_box(sim: mc.Simulation) -> mc.Box:
+    """The box over the organ's top 2 cm (and beyond it on every side)."""
+    top = sim.model.point_rest_positions[:, 1].max()
+    return mc.Box([-1.0, top - 0.02, -1.0], [1.0, top + 1.0, 1.0])
+
+
 def test_a_hard_region_pin_holds_its_points_and_attaches_the_material_reaching_in(organ):
     sim = mc.Simulation(organ)
     rest = sim.model.point_rest_positions
-    top = rest[:, 1].max()
-    box = mc.Box([-1.0, top - 0.02, -1.0], [1.0, top + 1.0, 1.0])
+    box = _top_box(sim)
     pin = sim.pin(region=box)
     inside = np.flatnonzero(box.contains(rest))
     compliances = sim.control.pin_compliances
@@ -68,7 +73,7 @@ def test_a_hard_region_pin_holds_its_points_and_attaches_the_material_reaching_i
     assert not box.contains(rest[attached]).any()
     spheres = sim.model.point_spheres[attached]
     centres, radii = organ.sphere_centers[spheres], organ.sphere_radii[spheres]
-    assert np.all(centres[:, 1] + radii >= top - 0.02)  # their balls reach the box
+    assert np.all(centres[:, 1] + radii >= box.lower[1])  # their balls reach the box
     assert pin.hold.masses.sum() > sim.model.point_masses[inside].sum()
     # A pin by spheres or points holds exactly those points.
     for kwargs in ({"points": inside}, {"spheres": [0]}):
@@ -78,9 +83,7 @@ def test_a_hard_region_pin_holds_its_points_and_attaches_the_material_reaching_i
 
 def test_a_soft_region_pin_spreads_its_compliance_over_what_it_holds(organ):
     sim = mc.Simulation(organ)
-    rest = sim.model.point_rest_positions
-    top = rest[:, 1].max()
-    box = mc.Box([-1.0, top - 0.02, -1.0], [1.0, top + 1.0, 1.0])
+    box = _top_box(sim)
     hard = sim.pin(region=box)
     soft = mc.Simulation(organ)
     soft.pin(region=box, compliance=0.1)
