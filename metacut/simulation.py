@@ -37,9 +37,13 @@ SPEED_LIMIT = 50.0
 
 
 def _vector(name: str, value: Sequence[float] | np.ndarray) -> np.ndarray:
-    array = np.asarray(value, dtype=np.float64)
+    message = f"{name} must be 3 finite numbers, got {value!r}"
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise SimulationError(message) from None
     if array.shape != (3,) or not np.isfinite(array).all():
-        raise SimulationError(f"{name} must be 3 finite numbers, got {value!r}")
+        raise SimulationError(message)
     return array
 
 

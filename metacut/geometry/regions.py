@@ -27,11 +27,16 @@ HELD_GRID_SAMPLES = 400_000
 
 
 def _finite_array(name: str, value: Sequence[float] | np.ndarray, shape: tuple) -> np.ndarray:
-    array = np.asarray(value, dtype=np.float64)
-    expected = tuple(array.shape[i] if size is None else size for i, size in enumerate(shape))
-    if array.ndim != len(shape) or array.shape != expected or not np.isfinite(array).all():
-        wanted = "x".join("N" if size is None else str(size) for size in shape)
-        raise SimulationError(f"{name} must be finite numbers of shape ({wanted}), got {value!r}")
+    wanted = "x".join("N" if size is None else str(size) for size in shape)
+    message = f"{name} must be finite numbers of shape ({wanted}), got {value!r}"
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise SimulationError(message) from None
+    if array.ndim != len(shape) or not np.isfinite(array).all():
+        raise SimulationError(message)
+    if any(size is not None and array.shape[i] != size for i, size in enumerate(shape)):
+        raise SimulationError(message)
     return array
 
 
@@ -129,7 +134,7 @@ class SurfaceSpot:
     def __post_init__(self) -> None:
         center = _finite_array("SurfaceSpot center", self.center, (3,))
         radius = self.radius
-        if isinstance(radius, bool) or not isinstance(radius, (int, float, np.floating)):
+        if isinstance(radius, bool) or not isinstance(radius, (int, float, np.integer, np.floating)):
             raise SimulationError(f"SurfaceSpot radius must be a number of m, got {radius!r}")
         if not (np.isfinite(radius) and radius > 0.0):
             raise SimulationError(

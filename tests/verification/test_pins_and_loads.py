@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 import metacut as mc
 from tests.reference.network_static import equilibrium
@@ -188,3 +190,44 @@ def test_a_load_removed_twice_is_refused(small_organ):
     load.remove()
     with pytest.raises(mc.SimulationError, match=r"this load was already removed"):
         load.remove()
+
+
+_NUMBERS = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True, width=64),
+    st.integers(-3, 3),
+    st.text(max_size=3),
+    st.none(),
+)
+_VALUES = st.one_of(
+    _NUMBERS, st.lists(_NUMBERS, max_size=4), st.lists(st.lists(_NUMBERS, max_size=4), max_size=3)
+)
+
+
+@settings(
+    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(kind=st.sampled_from(["box", "balls", "spot"]), first=_VALUES, second=_VALUES, force=_VALUES)
+def test_any_region_or_force_is_taken_or_refused_with_a_message(
+    small_organ, kind, first, second, force
+):
+    """Whatever a user passes as a region's two fields and as a load's force, the result is a
+    load or a SimulationError, never another exception."""
+    sim = _sim_for_bad_input(small_organ)
+    try:
+        region = {"box": mc.Box, "balls": mc.Balls, "spot": mc.SurfaceSpot}[kind](first, second)
+        load = sim.add_load(region=region, force=force)
+    except mc.SimulationError:
+        return
+    assert np.isfinite(load.force).all() and load.force.shape == (3,)
+    assert np.isfinite(sim.control.point_forces).all()
+
+
+_SIMULATIONS: dict[int, mc.Simulation] = {}
+
+
+def _sim_for_bad_input(organ: mc.Organ) -> mc.Simulation:
+    """One simulation per organ for the property test (its loads are taken off each time)."""
+    sim = _SIMULATIONS.setdefault(id(organ), mc.Simulation(organ))
+    for load in list(sim.loads):
+        load.remove()
+    return sim
