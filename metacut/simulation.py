@@ -29,6 +29,7 @@ from metacut.sim.skinning import (
     vertex_face_csr,
     vertex_normals,
 )
+from metacut.sim.skinning.pin_skin import hold_skin
 from metacut.sim.skinning.surface_load import surface_load_matrices
 from metacut.sim.xpbd.solver_xpbd import SolverXPBD
 
@@ -568,23 +569,19 @@ class Simulation:
             self._sphere_maps[spheres + bone, :, 3] = pin.offset
 
     def _rebuild_skin_holds(self) -> None:
-        """Surface vertices inside a hard region pin follow the pin (``v = v0 + offset``,
-        exactly): each such pin is one more row ("bone") of the skinning's displacement maps,
-        after the spheres', with ``A = 0`` and ``b = offset``. The first pin that holds a
-        vertex takes it."""
+        """The skin binding with the surface in and near hard region pins following them
+        (``metacut.sim.skinning.pin_skin``): each such pin is one more row ("bone") of the
+        displacement maps after the spheres', ``A = 0``, ``b = offset``."""
         spheres = self.model.sphere_count
         self._skin_pins = [pin for pin in self.pins if pin.holds_surface]
-        indices = self._free_indices.copy()
-        weights = self._free_weights.copy()
-        taken = np.zeros(len(indices), dtype=bool)
-        for bone, pin in enumerate(self._skin_pins):
-            rows = pin.region.contains(self._bound_rest) & ~taken
-            indices[rows] = spheres + bone
-            weights[rows] = 0.0
-            weights[rows, 0] = 1.0
-            taken |= rows
-        self._bound_indices = np.ascontiguousarray(indices)
-        self._bound_weights = np.ascontiguousarray(weights)
+        self._bound_indices, self._bound_weights = hold_skin(
+            self._free_indices,
+            self._free_weights,
+            self._bound_rest,
+            self.model.sphere_rest_radii,
+            [pin.region for pin in self._skin_pins],
+            spheres,
+        )
         self._sphere_maps = np.zeros((spheres + len(self._skin_pins), 3, 4))
         self._rebuild_pins()
         self._skin()

@@ -66,6 +66,11 @@ class Box:
         """(N,) bool: points (N, 3) inside or on the box."""
         return np.all((points >= self.lower) & (points <= self.upper), axis=1)
 
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        """(N,) m from points (N, 3) to the box (0 inside)."""
+        gap = np.maximum(self.lower - points, 0.0) + np.maximum(points - self.upper, 0.0)
+        return np.sqrt(np.einsum("ij,ij->i", gap, gap))
+
 
 @dataclass(frozen=True, eq=False)
 class Balls:
@@ -117,6 +122,15 @@ class Balls:
         inside[pairs.col[pairs.data <= self.radii[pairs.row]]] = True
         return inside
 
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        """(N,) m from points (N, 3) to the union of balls (0 inside)."""
+        distance = np.full(len(points), np.inf)
+        for centre, radius in zip(self.centres, self.radii, strict=True):
+            offset = points - centre
+            gap = np.sqrt(np.einsum("ij,ij->i", offset, offset)) - radius
+            np.minimum(distance, np.maximum(gap, 0.0), out=distance)
+        return distance
+
 
 @dataclass(frozen=True, eq=False)
 class SurfaceSpot:
@@ -134,7 +148,9 @@ class SurfaceSpot:
     def __post_init__(self) -> None:
         center = _finite_array("SurfaceSpot center", self.center, (3,))
         radius = self.radius
-        if isinstance(radius, bool) or not isinstance(radius, (int, float, np.integer, np.floating)):
+        if isinstance(radius, bool) or not isinstance(
+            radius, (int, float, np.integer, np.floating)
+        ):
             raise SimulationError(f"SurfaceSpot radius must be a number of m, got {radius!r}")
         if not (np.isfinite(radius) and radius > 0.0):
             raise SimulationError(
@@ -154,6 +170,11 @@ class SurfaceSpot:
         """(N,) bool: points (N, 3) within ``radius`` of the centre."""
         offset = points - self.center
         return np.einsum("ij,ij->i", offset, offset) <= self.radius * self.radius
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        """(N,) m from points (N, 3) to the spot's ball (0 inside)."""
+        offset = points - self.center
+        return np.maximum(np.sqrt(np.einsum("ij,ij->i", offset, offset)) - self.radius, 0.0)
 
 
 Region = Box | Balls | SurfaceSpot

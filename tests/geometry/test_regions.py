@@ -130,3 +130,17 @@ def test_held_material_splits_overlapping_balls_at_their_radical_plane():
     volumes, centroids = held_material(outside, centres, np.array([r1, r2]))
     assert volumes.tolist() == [0.0, 0.0]
     assert np.array_equal(centroids, centres)
+
+
+def test_distances_to_regions_are_zero_inside_and_euclidean_outside():
+    points = np.array([[0.5, 0.5, 0.5], [2.0, 0.5, 0.5], [2.0, 3.0, 0.5], [-0.3, -0.4, 0.5]])
+    assert Balls([[0.0, 0.0, 0.0]], [1.0]).distance(points[[0, 3]]).tolist() == [0.0, 0.0]
+    box = Box([0.0, 0.0, 0.0], [1.0, 1.0, 1.0])
+    assert box.distance(points) == pytest.approx([0.0, 1.0, np.sqrt(5.0), 0.5])
+    balls = Balls([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0]], [0.5, 0.25])
+    expected = [np.sqrt(0.75) - 0.5, np.sqrt(0.5) - 0.25, np.sqrt(9.25) - 0.25, np.sqrt(0.5) - 0.5]
+    assert balls.distance(points) == pytest.approx(expected)
+    spot = SurfaceSpot([0.0, 0.0, 0.0], 0.5)
+    assert spot.distance(points) == pytest.approx(
+        [np.sqrt(0.75) - 0.5, np.sqrt(4.5) - 0.5, np.sqrt(13.25) - 0.5, np.sqrt(0.5) - 0.5]
+    )

@@ -50,6 +50,13 @@ def test_a_hard_pin_holds_every_surface_vertex_in_its_region(small_organ, kind):
     assert inside.sum() >= 3
     assert moved[inside].max() < 1e-9
     assert moved[~inside].max() > 0.02
+    # The surface leaves the region without a step: the vertices one edge outside move a few
+    # per cent of the largest move (measured 3.3, 2.4 and 4.1 % for box, balls and spot;
+    # 19, 13 and 11 % with the spheres' maps alone up to the boundary, sim/skinning/pin_skin).
+    faces = small_organ.surface.faces
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    rim = edges[inside[edges[:, 0]] & ~inside[edges[:, 1]], 1]
+    assert moved[rim].max() < 0.08 * moved.max()
 
 
 def test_a_load_accelerates_a_free_organ_by_force_over_mass(small_organ):
