@@ -27,8 +27,6 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 DEFAULT_MESH = REPO / ".." / "shared" / "data" / "sofa" / "liver-smoothUV.obj"
@@ -37,7 +35,7 @@ DEFAULT_MESH = REPO / ".." / "shared" / "data" / "sofa" / "liver-smoothUV.obj"
 def main(argv: list[str] | None = None) -> int:
     import metacut as mc
     from tests.reference.fe_free import compare_free_bending
-    from tests.reference.fe_match import SMALL_GRAVITY, compare_with_fe, end_clamp
+    from tests.reference.fe_match import SMALL_GRAVITY, compare_with_fe, end_clamp, tip_spot
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--mesh", default=str(DEFAULT_MESH))
@@ -63,8 +61,9 @@ def main(argv: list[str] | None = None) -> int:
     clamp = end_clamp(vertices, args.clamp_fraction, axis=args.clamp_axis, high_end=high_end)
     cases = {"gravity": (SMALL_GRAVITY, None)}
     if not args.no_traction:
-        along = vertices[:, args.clamp_axis] * (-1.0 if high_end else 1.0)
-        spot = mc.SurfaceSpot(vertices[np.argmax(along)], args.traction_radius)
+        spot = tip_spot(
+            vertices, axis=args.clamp_axis, radius=args.traction_radius, high_end=not high_end
+        )
         cases["traction"] = ((0.0, 0.0, 0.0), (spot, (0.0, 0.01, 0.0)))
     results = compare_with_fe(
         organ,

@@ -84,15 +84,6 @@ def _indices(name: str, values: Sequence[int] | np.ndarray, count: int, what: st
     return array
 
 
-def _vertex_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(V,) m^2: a third of the area of the triangles around each vertex."""
-    corners = vertices[faces]
-    areas = 0.5 * np.linalg.norm(
-        np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1
-    )
-    return np.bincount(faces.ravel(), weights=np.repeat(areas / 3.0, 3), minlength=len(vertices))
-
-
 def _region(value: object, what: str) -> Region:
     if not isinstance(value, REGION_TYPES):
         raise SimulationError(
@@ -335,7 +326,6 @@ class Simulation:
             sphere_maps_out=self._sphere_maps,
         )
         self._bind_in_locality_order(skin_indices, skin_weights)
-        self._vertex_areas = _vertex_areas(self._rest_vertices, self._faces)
         self.pins: list[Pin] = []
         self.loads: list[Load] = []
         self.tools: list[Tool] = []
@@ -414,9 +404,10 @@ class Simulation:
         self.pins.append(pin)
         if pin.holds_surface:
             self._hold_links()
+            self._rebuild_skin_holds()
         self._rebuild_pins()
         if pin.holds_surface:
-            self._rebuild_skin_holds()
+            self._skin()
         return pin
 
     def add_load(self, *, region: Region, force: Sequence[float]) -> Load:
@@ -460,7 +451,13 @@ class Simulation:
                 f"load region {spot} holds no surface vertex (the nearest is {distance:.4g} m "
                 "away); pick the spot's centre on the surface or enlarge its radius"
             )
-        areas = self._vertex_areas[vertices]
+        surface = self.organ.surface
+        # A third of the area of the triangles around each vertex, m^2.
+        areas = np.bincount(
+            self._faces.ravel(),
+            weights=np.repeat(surface.face_areas() / 3.0, 3),
+            minlength=surface.vertex_count,
+        )[vertices]
         return surface_load_matrices(
             self.model,
             self._rest_vertices[vertices],
@@ -571,7 +568,8 @@ class Simulation:
     def _rebuild_skin_holds(self) -> None:
         """The skin binding with the surface in and near hard region pins following them
         (``metacut.sim.skinning.pin_skin``): each such pin is one more row ("bone") of the
-        displacement maps after the spheres', ``A = 0``, ``b = offset``."""
+        displacement maps after the spheres', ``A = 0``, ``b = offset`` (written by
+        :meth:`_rebuild_pins`)."""
         spheres = self.model.sphere_count
         self._skin_pins = [pin for pin in self.pins if pin.holds_surface]
         self._bound_indices, self._bound_weights = hold_skin(
@@ -583,8 +581,6 @@ class Simulation:
             spheres,
         )
         self._sphere_maps = np.zeros((spheres + len(self._skin_pins), 3, 4))
-        self._rebuild_pins()
-        self._skin()
 
     def _rebuild_loads(self) -> None:
         """Sum the loads into the control's (P, 3) point forces ((0, 3) when there are none)."""

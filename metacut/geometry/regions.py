@@ -158,23 +158,22 @@ class SurfaceSpot:
             )
         object.__setattr__(self, "center", center)
         object.__setattr__(self, "radius", float(radius))
+        object.__setattr__(self, "_ball", Balls(center[None, :], [float(radius)]))
 
     def __str__(self) -> str:
         return f"surface spot of radius {self.radius:.4g} m at {self.center.round(4).tolist()} m"
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """(3,) lowest and (3,) highest corner of a box around the region, m."""
-        return self.center - self.radius, self.center + self.radius
+        return self._ball.bounds()
 
     def contains(self, points: np.ndarray) -> np.ndarray:
         """(N,) bool: points (N, 3) within ``radius`` of the centre."""
-        offset = points - self.center
-        return np.einsum("ij,ij->i", offset, offset) <= self.radius * self.radius
+        return self._ball.contains(points)
 
     def distance(self, points: np.ndarray) -> np.ndarray:
         """(N,) m from points (N, 3) to the spot's ball (0 inside)."""
-        offset = points - self.center
-        return np.maximum(np.sqrt(np.einsum("ij,ij->i", offset, offset)) - self.radius, 0.0)
+        return self._ball.distance(points)
 
 
 Region = Box | Balls | SurfaceSpot

@@ -40,9 +40,13 @@ def end_clamp(vertices: np.ndarray, fraction: float, *, axis: int, high_end: boo
     return mc.Box(lower, upper)
 
 
-def tip_spot(vertices: np.ndarray, *, axis: int, radius: float) -> mc.SurfaceSpot:
-    """The surface within ``radius`` (m) of the vertex farthest along ``+axis``."""
-    return mc.SurfaceSpot(vertices[np.argmax(vertices[:, axis])], radius)
+def tip_spot(
+    vertices: np.ndarray, *, axis: int, radius: float, high_end: bool = True
+) -> mc.SurfaceSpot:
+    """The surface within ``radius`` (m) of the vertex farthest along ``+axis`` (``-axis``
+    when not ``high_end``)."""
+    along = vertices[:, axis] if high_end else -vertices[:, axis]
+    return mc.SurfaceSpot(vertices[np.argmax(along)], radius)
 
 
 LoadCase = tuple[
