@@ -77,6 +77,9 @@ class Organ:
         quality: measured figures (coverage, outside_fraction, protrusion_max_m, surface gaps).
         build_seconds: wall time of the build, or None for a loaded organ (not stored in the file,
             so that one seed gives one file byte for byte).
+        cut_triangles: (T, 3, 3) float64, m: every surface a scalpel has swept through this
+            organ, in rest coordinates (empty for an uncut organ). No link crosses them, and
+            later cuts and skin bindings respect them.
     """
 
     surface: SurfaceMesh
@@ -96,6 +99,7 @@ class Organ:
     build: dict[str, Any] = field(default_factory=dict)
     quality: dict[str, float] = field(default_factory=dict)
     build_seconds: float | None = None
+    cut_triangles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 3)))
 
     def __post_init__(self) -> None:
         problems = _shape_problems(self)
@@ -180,6 +184,7 @@ def load_organ(path: str | os.PathLike) -> Organ:
             seed=int(header["seed"]),
             build=dict(header.get("build", {})),
             quality=dict(header.get("quality", {})),
+            cut_triangles=arrays.get("cut_triangles", np.zeros((0, 3, 3))),
         )
     except (KeyError, TypeError, ValueError) as error:
         raise OrganFileError(
@@ -209,6 +214,8 @@ def _arrays(organ: Organ) -> dict[str, np.ndarray]:
     if organ.surface.texture is not None:
         arrays["surface_texture"] = organ.surface.texture
     arrays.update({name: getattr(organ, name) for name in ORGAN_ARRAYS})
+    if len(organ.cut_triangles):
+        arrays["cut_triangles"] = organ.cut_triangles
     return arrays
 
 
@@ -227,6 +234,7 @@ def _shape_problems(organ: Organ) -> list[str]:
         "sphere_neighbor_offsets": (s + 1,),
         "sphere_neighbor_indices": (2 * l_count,),
         "sphere_laplacian_rest": (s, 3),
+        "cut_triangles": (organ.cut_triangles.shape[0], 3, 3),
     }
     problems = [
         f"{name} has shape {getattr(organ, name).shape}, expected {shape}"
