@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from metacut.errors import SimulationError
+from metacut.geometry.edge_colouring import greedy_edge_colours
 from metacut.model.material import Material
 from metacut.model.organ import Organ
 
@@ -320,7 +321,7 @@ def _link_points(
     ordered = []
     for g in range(SOLVER_PARTS + 1):
         members = links[group == g]
-        colours = _edge_colours(members, len(point_parts))
+        colours = greedy_edge_colours(members, len(point_parts))
         ordered.append(members[np.argsort(colours, kind="stable")])
     bounds = np.concatenate([[0], np.cumsum([len(m) for m in ordered])]).astype(np.int64)
     return np.ascontiguousarray(np.concatenate(ordered)), bounds
@@ -373,31 +374,22 @@ def _diagonals(
     ).reshape(-1, 2)
 
 
-def _edge_colours(links: np.ndarray, point_count: int) -> np.ndarray:
-    """Greedy edge colouring: (L,) colour of each link, first free colour at both ends."""
-    used: list[set[int]] = [set() for _ in range(point_count)]
-    colours = np.empty(len(links), dtype=np.int64)
-    for e, (p, q) in enumerate(links.tolist()):
-        taken = used[p] | used[q]
-        c = 0
-        while c in taken:
-            c += 1
-        colours[e] = c
-        used[p].add(c)
-        used[q].add(c)
-    return colours
-
-
 def _clusters(
     sphere_points: np.ndarray, offsets: np.ndarray, neighbors: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """CSR of each sphere's cluster: its own five points, then its neighbours' centres."""
-    members = [
-        np.concatenate([sphere_points[i], sphere_points[neighbors[offsets[i] : offsets[i + 1]], 0]])
-        for i in range(len(sphere_points))
-    ]
-    cluster_offsets = np.concatenate([[0], np.cumsum([len(m) for m in members])]).astype(np.int64)
-    return cluster_offsets, np.concatenate(members).astype(np.int64)
+    offsets = np.asarray(offsets, dtype=np.int64)
+    ring_sizes = np.diff(offsets)
+    cluster_offsets = np.concatenate([[0], np.cumsum(POINTS_PER_SPHERE + ring_sizes)]).astype(
+        np.int64
+    )
+    cluster_points = np.empty(cluster_offsets[-1], dtype=np.int64)
+    cluster_points[cluster_offsets[:-1, None] + np.arange(POINTS_PER_SPHERE)] = sphere_points
+    owner = np.repeat(np.arange(len(ring_sizes)), ring_sizes)
+    entries = np.arange(offsets[0], offsets[-1])
+    slots = cluster_offsets[owner] + POINTS_PER_SPHERE + entries - offsets[owner]
+    cluster_points[slots] = sphere_points[neighbors[entries], 0]
+    return cluster_offsets, cluster_points
 
 
 def _cluster_order(
@@ -426,34 +418,54 @@ def _cluster_shape(
     cluster_offsets: np.ndarray,
     cluster_points: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Per cluster member ``D_p = m_p A^-1 (X_p - X_bar)`` and ``X_p - X_bar``."""
+    """Per cluster member ``D_p = m_p A^-1 (X_p - X_bar)`` and ``X_p - X_bar``.
+
+    Clusters of one size are stacked and go through the same numpy calls one cluster at a time
+    would (matmul, reductions and LAPACK act on each stacked matrix alone), so the result does
+    not depend on the batching, bit for bit.
+    """
     shape = np.empty((len(cluster_points), 3))
     rest_offsets = np.empty((len(cluster_points), 3))
-    for i in range(len(cluster_offsets) - 1):
-        members = cluster_points[cluster_offsets[i] : cluster_offsets[i + 1]]
+    sizes = np.diff(cluster_offsets)
+    degenerate = []
+    for size in np.unique(sizes):
+        clusters = np.flatnonzero(sizes == size)
+        rows = cluster_offsets[clusters, None] + np.arange(size)
+        members = cluster_points[rows]
         m = masses[members]
-        mean = m @ positions[members] / m.sum()
-        rel = positions[members] - mean
-        moment = (rel * m[:, None]).T @ rel
-        if np.linalg.cond(moment) > 1e10:
-            raise SimulationError(
-                f"sphere {i}: its cluster of {len(members)} points is degenerate (moment matrix "
-                "singular); rebuild the organ"
-            )
-        shape[cluster_offsets[i] : cluster_offsets[i + 1]] = np.linalg.solve(
-            moment, (rel * m[:, None]).T
-        ).T
-        rest_offsets[cluster_offsets[i] : cluster_offsets[i + 1]] = rel
+        points = positions[members]
+        mean = (m[:, None, :] @ points)[:, 0, :] / m.sum(axis=1)[:, None]
+        rel = points - mean[:, None, :]
+        weighted = (rel * m[:, :, None]).transpose(0, 2, 1)
+        moment = weighted @ rel
+        bad = np.linalg.cond(moment) > 1e10
+        if bad.any():
+            degenerate.append((int(clusters[bad][0]), int(size)))
+            continue
+        shape[rows] = np.linalg.solve(moment, weighted).transpose(0, 2, 1)
+        rest_offsets[rows] = rel
+    if degenerate:
+        i, size = min(degenerate)
+        raise SimulationError(
+            f"sphere {i}: its cluster of {size} points is degenerate (moment matrix "
+            "singular); rebuild the organ"
+        )
     return shape, rest_offsets
 
 
 def _mean_neighbor_distance(
     centers: np.ndarray, offsets: np.ndarray, neighbors: np.ndarray, radii: np.ndarray
 ) -> np.ndarray:
-    """(S,) mean distance from each sphere's centre to its neighbours' (its radius if none), m."""
+    """(S,) mean distance from each sphere's centre to its neighbours' (its radius if none), m.
+
+    Rings of one size are stacked (numpy reduces each stacked row as it would the ring alone).
+    """
     out = radii.copy()
-    for i in range(len(radii)):
-        ring = neighbors[offsets[i] : offsets[i + 1]]
-        if len(ring):
-            out[i] = np.linalg.norm(centers[ring] - centers[i], axis=1).mean()
+    offsets = np.asarray(offsets, dtype=np.int64)
+    ring_sizes = np.diff(offsets)
+    for size in np.unique(ring_sizes[ring_sizes > 0]):
+        spheres = np.flatnonzero(ring_sizes == size)
+        ring = neighbors[offsets[spheres, None] + np.arange(size)]
+        distances = np.linalg.norm(centers[ring] - centers[spheres, None, :], axis=2)
+        out[spheres] = distances.mean(axis=1)
     return out
