@@ -341,6 +341,11 @@ def _diagonals(
     smallest eigenvalue. Always taking the four from centre i (the first version) left some
     pairs nearly free to shear: the default organ with 150 spheres sagged 1.22x the finite-
     element solution at its points, against 1.03x with this choice (docs/deformation.md).
+
+    Caution: no link of a pair resists the twist about its line of centres (each ends on that
+    line or runs along it up to the radii's difference), so every candidate set's smallest
+    eigenvalue is 0 up to rounding (~1e-11 of the largest) and rounding in ``eigvalsh``
+    decides the choice. This loop (70 batches of eigenvalue problems) is most of the time.
     """
     pairs = len(ci)
     start = np.concatenate([np.repeat(ci[:, None], 4, axis=1), ei], axis=1)
