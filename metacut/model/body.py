@@ -344,7 +344,7 @@ def _diagonals(
 
     Caution: no link of a pair resists the twist about its line of centres (each ends on that
     line or runs along it up to the radii's difference), so every candidate set's smallest
-    eigenvalue is 0 up to rounding (~1e-11 of the largest) and rounding in ``eigvalsh``
+    eigenvalue is 0 up to rounding (~1e-15 of the largest) and rounding in ``eigvalsh``
     decides the choice. This loop (70 batches of eigenvalue problems) is most of the time.
     """
     pairs = len(ci)
