@@ -1,17 +1,23 @@
 """Numba kernels of the XPBD sphere solver: one pass over the model each, no allocation.
 
-Argument groups follow the house grammar: model arrays first (no suffix), then control, then the
-state and work arrays the kernel updates in place. Passes are Gauss-Seidel sweeps; the
-orchestration is :func:`advance_frame`, called once per frame by ``SolverXPBD``.
+Argument groups follow the house grammar: the passes take the typed bundles of
+``metacut.sim.xpbd.bundles`` (``body``: BodyArrays, ``nodes``: NodeArrays, ``state``:
+StateArrays, ``control``: ControlArrays, ``work``: WorkArrays, ``settings``: Settings), in that
+order, then scalars; each unpacks the arrays it uses into locals before its loops. The small
+constraint sweeps used on more than one set of arrays (links, attachments) and the pure math
+helpers take arrays. Passes are Gauss-Seidel sweeps; the orchestration is
+:func:`advance_frame`, called once per frame by ``SolverXPBD``.
 
 The body is split into ``SOLVER_PARTS`` parts (``metacut.model.body``): the links and clusters
 inside each part touch only that part's points, so :func:`sweep` runs the parts side by side
-(one thread each, ``prange``) and then the few constraints between the parts. The arithmetic
+(one thread each, :func:`parts_side_by_side`) and then the few constraints between the parts. The arithmetic
 order depends only on the model, never on the thread count or timing, so results are
 reproducible bit for bit (and the same with ``NUMBA_DISABLE_JIT=1``).
 """
 
 from __future__ import annotations
+
+from enum import IntEnum
 
 import numpy as np
 from numba import njit, prange
@@ -31,8 +37,12 @@ PROBE = 1
 NO_CONTACT = -1
 TABLE_CONTACT = -2
 
+#: Options of the kernels only other kernels call: no Python or C entry point is built (each
+#: would unpack every array of the bundles, a large share of the cold compile).
+INTERNAL = {"no_cpython_wrapper": True, "no_cfunc_wrapper": True}
 
-@njit(cache=True)
+
+@njit(cache=True, **INTERNAL)
 def predict(x, v, x_prev, w, gravity, point_forces, h):
     """Symplectic Euler prediction of every free point under gravity (3,) m/s^2 and the
     external point forces (P, 3) N (dead loads); stores the start positions."""
@@ -133,7 +143,7 @@ def solve_links(x, x_start, w, link_points, link_work, gamma, first, start, stop
         x[q, 2] -= w[q] * dl * nz
 
 
-@njit(cache=True)
+@njit(cache=True, **INTERNAL)
 def cluster_gradient(x, cluster_points, cluster_shape, start, stop):
     """``F = sum_p x_p D_p^T`` over one cluster, as nine scalars (row major)."""
     f00 = f01 = f02 = f10 = f11 = f12 = f20 = f21 = f22 = 0.0
@@ -153,7 +163,7 @@ def cluster_gradient(x, cluster_points, cluster_shape, start, stop):
     return f00, f01, f02, f10, f11, f12, f20, f21, f22
 
 
-@njit(cache=True)
+@njit(cache=True, **INTERNAL)
 def volume_terms(f00, f01, f02, f10, f11, f12, f20, f21, f22):
     """``det F`` and the cofactor matrix ``d det F / dF`` (nine scalars, row major)."""
     c00 = f11 * f22 - f12 * f21
@@ -169,27 +179,59 @@ def volume_terms(f00, f01, f02, f10, f11, f12, f20, f21, f22):
     return det, c00, c01, c02, c10, c11, c12, c20, c21, c22
 
 
-@njit(cache=True, parallel=prange_only())
-def substep_start(
-    x_start,
-    w,
-    masses,
-    cluster_offsets,
-    cluster_points,
-    cluster_shape,
-    cluster_volumes,
-    cluster_order,
-    cluster_part_offsets,
-    centre_points,
-    neighbor_offsets,
-    neighbor_indices,
-    use_global,
-    cofactors,
-    norms,
-    laplacian_frames,
-    gradient,
-):
-    """The gradients the sweeps of a substep share, from the positions at its start.
+class PartPass(IntEnum):
+    """The passes :func:`parts_side_by_side` runs on each solver part."""
+
+    SUBSTEP_START = 0
+    SWEEP = 1
+    SPHERE_FRAMES = 2
+
+
+@njit(cache=True, parallel=prange_only(), **INTERNAL)
+def parts_side_by_side(kind, body, state, work, flag, inv_h2, gamma, first):
+    """Run the pass ``kind`` (PartPass) on the solver parts side by side, one thread each.
+
+    One loop for the three passes: numba outlines a ``prange`` body into a gufunc that takes
+    every array of the bundles it sees as a parameter, about 2 s of cold compile per loop.
+    ``flag`` is the pass's switch: ``use_global`` for SUBSTEP_START, ``laplacian`` for SWEEP
+    (which also reads ``inv_h2``, ``gamma`` and ``first``), ``bulge`` for SPHERE_FRAMES. The
+    other passes give ``flag`` again for ``first``: every call must pass the same types, and a
+    literal ``False`` would type (and compile) the loop a second time. Bundles are read in the
+    functions the loop calls, never indexed in the loop itself (numba#7135: writes there can
+    be lost).
+    """
+    for part in prange(SOLVER_PARTS):
+        _part_pass(kind, body, state, work, flag, inv_h2, gamma, first, np.int64(part))
+
+
+@njit(cache=True, **INTERNAL)
+def _part_pass(kind, body, state, work, flag, inv_h2, gamma, first, part):
+    if kind == PartPass.SUBSTEP_START:
+        _substep_start_group(
+            body,
+            work,
+            flag,
+            body.cluster_part_offsets[part],
+            body.cluster_part_offsets[part + 1],
+        )
+    elif kind == PartPass.SWEEP:
+        _sweep_group(body, state, work, inv_h2, gamma, first, flag, part)
+    else:
+        count = body.cluster_offsets.shape[0] - 1
+        _sphere_frames(
+            body,
+            state,
+            flag,
+            work.frame_scratch[part, 0],
+            part * count // SOLVER_PARTS,
+            (part + 1) * count // SOLVER_PARTS,
+        )
+
+
+@njit(cache=True, **INTERNAL)
+def substep_start(body, state, work, use_global):
+    """The gradients the sweeps of a substep share, from the positions at its start
+    (``work.x_prev``).
 
     Per cluster: ``cof(F)`` (S, 9) and ``sum_p w_p |cof D_p|^2`` (S,) for the volume
     constraints; the Laplacian group's frame (S, 12): the start Laplacian ``c_m - mean_j c_j``,
@@ -201,71 +243,29 @@ def substep_start(
     place ``k`` in ``cluster_order``, not by its sphere, so each part's rows are contiguous and
     the two threads never write the same cache line (indexed by sphere, a frame took about 3 % longer).
     """
-    gradient[:, :] = 0.0
-    for group in prange(SOLVER_PARTS):
-        _substep_start_group(
-            x_start,
-            w,
-            masses,
-            cluster_offsets,
-            cluster_points,
-            cluster_shape,
-            cluster_volumes,
-            cluster_order,
-            centre_points,
-            neighbor_offsets,
-            neighbor_indices,
-            use_global,
-            cofactors,
-            norms,
-            laplacian_frames,
-            gradient,
-            cluster_part_offsets[group],
-            cluster_part_offsets[group + 1],
-        )
+    work.gradient[:, :] = 0.0
+    parts_side_by_side(PartPass.SUBSTEP_START, body, state, work, use_global, 0.0, 0.0, use_global)
     _substep_start_group(
-        x_start,
-        w,
-        masses,
-        cluster_offsets,
-        cluster_points,
-        cluster_shape,
-        cluster_volumes,
-        cluster_order,
-        centre_points,
-        neighbor_offsets,
-        neighbor_indices,
+        body,
+        work,
         use_global,
-        cofactors,
-        norms,
-        laplacian_frames,
-        gradient,
-        cluster_part_offsets[SOLVER_PARTS],
-        cluster_part_offsets[SOLVER_PARTS + 1],
+        body.cluster_part_offsets[SOLVER_PARTS],
+        body.cluster_part_offsets[SOLVER_PARTS + 1],
     )
 
 
-@njit(cache=True)
-def _substep_start_group(
-    x_start,
-    w,
-    masses,
-    cluster_offsets,
-    cluster_points,
-    cluster_shape,
-    cluster_volumes,
-    cluster_order,
-    centre_points,
-    neighbor_offsets,
-    neighbor_indices,
-    use_global,
-    cofactors,
-    norms,
-    laplacian_frames,
-    gradient,
-    first,
-    last,
-):
+@njit(cache=True, **INTERNAL)
+def _substep_start_group(body, work, use_global, first, last):
+    x_start = work.x_prev
+    w = work.w
+    cluster_offsets = body.cluster_offsets
+    cluster_points = body.cluster_points
+    cluster_shape = body.cluster_shape
+    cluster_volumes = body.cluster_volumes
+    cluster_order = body.cluster_order
+    cofactors = work.cofactors
+    norms = work.cofactor_norms
+    gradient = work.gradient
     for k in range(first, last):
         i = cluster_order[k]
         start = cluster_offsets[i]
@@ -295,17 +295,17 @@ def _substep_start_group(
         norms[k] = total
         _laplacian_frame(
             x_start,
-            masses,
-            centre_points,
-            neighbor_offsets,
-            neighbor_indices,
+            body.point_masses,
+            body.sphere_centre_points,
+            body.sphere_neighbor_offsets,
+            body.sphere_neighbor_indices,
             i,
             k,
-            laplacian_frames,
+            work.laplacian_frames,
         )
 
 
-@njit(cache=True)
+@njit(cache=True, **INTERNAL)
 def _laplacian_frame(x, masses, centre_points, neighbor_offsets, neighbor_indices, m, slot, frames):
     """Sphere m's Laplacian group (its centre and its neighbours' centres) at ``x``: the
     Laplacian ``c_m - mean_j c_j``, the centre of mass, and the inverse inertia about it
@@ -360,28 +360,25 @@ def _laplacian_frame(x, masses, centre_points, neighbor_offsets, neighbor_indice
     frames[slot, 11] = a22
 
 
-@njit(cache=True)
-def solve_cluster_volumes(
-    x,
-    w,
-    cluster_offsets,
-    cluster_points,
-    cluster_shape,
-    rest_dets,
-    compliances,
-    cofactors,
-    norms,
-    lam,
-    inv_h2,
-    order,
-    first,
-    last,
-):
-    """Volume constraints ``C_i = det F_i - 1`` on clusters ``order[first:last]`` (one sweep).
+@njit(cache=True, **INTERNAL)
+def solve_cluster_volumes(body, state, work, inv_h2, first, last):
+    """Volume constraints ``C_i = det F_i - 1`` on clusters ``cluster_order[first:last]`` (one
+    sweep).
 
-    ``grad_p C = cof(F) D_p`` with ``cof`` from :func:`substep_start`; ``cofactors``,
-    ``norms`` and ``lam`` are indexed by place ``k`` in ``order``.
+    ``grad_p C = cof(F) D_p`` with ``cof`` from :func:`substep_start`; ``work.cofactors``,
+    ``work.cofactor_norms`` and ``work.lam_volumes`` are indexed by place ``k`` in the order.
     """
+    x = state.point_positions
+    w = work.w
+    cluster_offsets = body.cluster_offsets
+    cluster_points = body.cluster_points
+    cluster_shape = body.cluster_shape
+    rest_dets = body.cluster_rest_dets
+    compliances = body.volume_compliances
+    cofactors = work.cofactors
+    norms = work.cofactor_norms
+    lam = work.lam_volumes
+    order = body.cluster_order
     for k in range(first, last):
         i = order[k]
         if not np.isfinite(compliances[i]):
@@ -407,24 +404,21 @@ def solve_cluster_volumes(
             x[p, 2] += s * (c20 * d0 + c21 * d1 + c22 * d2)
 
 
-@njit(cache=True)
-def solve_global_volume(
-    x,
-    w,
-    cluster_offsets,
-    cluster_points,
-    cluster_shape,
-    rest_dets,
-    cluster_volumes,
-    compliance,
-    gradient,
-    lam,
-    inv_h2,
-):
+@njit(cache=True, **INTERNAL)
+def solve_global_volume(body, state, work, compliance, inv_h2):
     """One constraint on the summed cluster volume, ``C = sum_i V_i (det F_i - 1)``, with the
-    gradient ``sum_i V_i cof_i D_p`` (P, 3) from :func:`substep_start`. ``lam`` is a
-    one-element array. Serial: it runs once per substep, and a parallel loop here cost more
+    gradient ``sum_i V_i cof_i D_p`` (P, 3) from :func:`substep_start` and the multiplier
+    ``work.lam_global[0]``. Serial: it runs once per substep, and a parallel loop here cost more
     compile time than it saved."""
+    x = state.point_positions
+    w = work.w
+    cluster_offsets = body.cluster_offsets
+    cluster_points = body.cluster_points
+    cluster_shape = body.cluster_shape
+    rest_dets = body.cluster_rest_dets
+    cluster_volumes = body.cluster_volumes
+    gradient = work.gradient
+    lam = work.lam_global
     c_value = 0.0
     for i in range(cluster_offsets.shape[0] - 1):
         f00, f01, f02, f10, f11, f12, f20, f21, f22 = cluster_gradient(
@@ -442,73 +436,34 @@ def solve_global_volume(
             x[p, a] += w[p] * gradient[p, a] * dl
 
 
-@njit(cache=True, parallel=prange_only())
-def sphere_frames(
-    x,
-    cluster_offsets,
-    cluster_points,
-    cluster_shape,
-    centre_points,
-    neighbor_offsets,
-    neighbor_indices,
-    rest_radii,
-    rest_spans,
-    bulge,
-    quaternions,
-    rotations,
-    radii,
-    f,
-):
+@njit(cache=True)
+def sphere_frames(body, state, work, bulge):
     """Each sphere's rotation (polar part of its cluster's deformation gradient, warm-started)
     and, when ``bulge``, its radius by Pan's local volume rule (eq. 12): ``r = r0 (d / d')^(1/2)``
     with ``d = sum_j |c_j - c_s|`` over its neighbours at rest and now, so compressed
     neighbourhoods bulge and stretched ones thin.
 
-    Halves of the spheres run side by side; ``f`` is a (SOLVER_PARTS, 4, 3, 3) work array, of
-    which each half uses ``f[part, 0]`` (the padding keeps the halves' scratch on separate cache
-    lines).
+    Halves of the spheres run side by side; ``work.frame_scratch`` is a (SOLVER_PARTS, 4, 3, 3)
+    work array, of which each half uses ``[part, 0]`` (the padding keeps the halves' scratch on
+    separate cache lines).
     """
-    count = cluster_offsets.shape[0] - 1
-    for part in prange(SOLVER_PARTS):
-        _sphere_frames(
-            x,
-            cluster_offsets,
-            cluster_points,
-            cluster_shape,
-            centre_points,
-            neighbor_offsets,
-            neighbor_indices,
-            rest_radii,
-            rest_spans,
-            bulge,
-            quaternions,
-            rotations,
-            radii,
-            f[part, 0],
-            part * count // SOLVER_PARTS,
-            (part + 1) * count // SOLVER_PARTS,
-        )
+    parts_side_by_side(PartPass.SPHERE_FRAMES, body, state, work, bulge, 0.0, 0.0, bulge)
 
 
-@njit(cache=True)
-def _sphere_frames(
-    x,
-    cluster_offsets,
-    cluster_points,
-    cluster_shape,
-    centre_points,
-    neighbor_offsets,
-    neighbor_indices,
-    rest_radii,
-    rest_spans,
-    bulge,
-    quaternions,
-    rotations,
-    radii,
-    f,
-    first,
-    last,
-):
+@njit(cache=True, **INTERNAL)
+def _sphere_frames(body, state, bulge, f, first, last):
+    x = state.point_positions
+    cluster_offsets = body.cluster_offsets
+    cluster_points = body.cluster_points
+    cluster_shape = body.cluster_shape
+    centre_points = body.sphere_centre_points
+    neighbor_offsets = body.sphere_neighbor_offsets
+    neighbor_indices = body.sphere_neighbor_indices
+    rest_radii = body.sphere_rest_radii
+    rest_spans = body.sphere_rest_spans
+    quaternions = state.sphere_quaternions
+    rotations = state.sphere_rotations
+    radii = state.sphere_radii
     for i in range(first, last):
         f00, f01, f02, f10, f11, f12, f20, f21, f22 = cluster_gradient(
             x, cluster_points, cluster_shape, cluster_offsets[i], cluster_offsets[i + 1]
@@ -531,26 +486,11 @@ def _sphere_frames(
             radii[i] = rest_radii[i] * np.sqrt(rest_spans[i] / span)
 
 
-@njit(cache=True)
-def solve_laplacian(
-    x,
-    x_start,
-    w,
-    centre_points,
-    neighbor_offsets,
-    neighbor_indices,
-    laplacian_rest,
-    compliances,
-    rotations,
-    laplacian_frames,
-    lam,
-    inv_h2,
-    order,
-    first,
-    last,
-):
-    """Rotation-aware Laplacian constraints on the centres of spheres ``order[first:last]``
-    (Pan eq. 9-11); ``lam`` and ``laplacian_frames`` rows are indexed by place in ``order``.
+@njit(cache=True, **INTERNAL)
+def solve_laplacian(body, state, work, inv_h2, first, last):
+    """Rotation-aware Laplacian constraints on the centres of spheres
+    ``cluster_order[first:last]`` (Pan eq. 9-11); ``work.lam_laplacian`` and
+    ``work.laplacian_frames`` rows are indexed by place in the order.
 
     ``C_m = c_m - mean_j c_j - R_m L_m`` with gradient I on sphere m and -I/n on each neighbour.
     The goal ``R_m L_m`` turns with the neighbourhood, whose rotation depends on the positions;
@@ -560,6 +500,18 @@ def solve_laplacian(
     angular momentum is ``(c_m - mean_j c_j) x d`` at the substep's start; the group's inverse
     inertia and centre come from :func:`substep_start` (``laplacian_frames``).
     """
+    x = state.point_positions
+    x_start = work.x_prev
+    w = work.w
+    centre_points = body.sphere_centre_points
+    neighbor_offsets = body.sphere_neighbor_offsets
+    neighbor_indices = body.sphere_neighbor_indices
+    laplacian_rest = body.laplacian_rest
+    compliances = body.laplacian_compliances
+    rotations = state.sphere_rotations
+    laplacian_frames = work.laplacian_frames
+    lam = work.lam_laplacian
+    order = body.cluster_order
     for index in range(first, last):
         m = order[index]
         start = neighbor_offsets[m]
@@ -611,7 +563,7 @@ def solve_laplacian(
             _move_spun(x, x_start, q, s * dx, s * dy, s * dz, ox, oy, oz, gx, gy, gz)
 
 
-@njit(cache=True)
+@njit(cache=True, **INTERNAL)
 def _move_spun(x, x_start, q, mx, my, mz, ox, oy, oz, gx, gy, gz):
     """``x_q += m - omega x (x_start_q - g)``: a move less the rigid spin ``omega`` about g."""
     rx, ry, rz = x_start[q, 0] - gx, x_start[q, 1] - gy, x_start[q, 2] - gz
@@ -620,187 +572,38 @@ def _move_spun(x, x_start, q, mx, my, mz, ox, oy, oz, gx, gy, gz):
     x[q, 2] += mz - (ox * ry - oy * rx)
 
 
-@njit(cache=True, parallel=prange_only())
-def sweep(
-    x,
-    x_start,
-    w,
-    link_points,
-    link_part_offsets,
-    cluster_offsets,
-    cluster_points,
-    cluster_shape,
-    rest_dets,
-    volume_compliances,
-    cluster_order,
-    cluster_part_offsets,
-    centre_points,
-    neighbor_offsets,
-    neighbor_indices,
-    laplacian_rest,
-    laplacian_compliances,
-    rotations,
-    cofactors,
-    cofactor_norms,
-    laplacian_frames,
-    inv_h2,
-    gamma,
-    first,
-    laplacian,
-    link_work,
-    lam_volumes,
-    lam_laplacian,
-):
+@njit(cache=True, **INTERNAL)
+def sweep(body, state, work, inv_h2, gamma, first, laplacian):
     """One Gauss-Seidel sweep of links, cluster volumes and (when ``laplacian``) Laplacian
     coordinates: the parts side by side, then the constraints between them. The group index
     goes over as int64 both times, so ``_sweep_group`` compiles once (not also for the loop's
     uint64 and the literal 2: 1.4 s of cold compile)."""
-    for group in prange(SOLVER_PARTS):
-        _sweep_group(
-            x,
-            x_start,
-            w,
-            link_points,
-            link_part_offsets,
-            cluster_offsets,
-            cluster_points,
-            cluster_shape,
-            rest_dets,
-            volume_compliances,
-            cluster_order,
-            cluster_part_offsets,
-            centre_points,
-            neighbor_offsets,
-            neighbor_indices,
-            laplacian_rest,
-            laplacian_compliances,
-            rotations,
-            cofactors,
-            cofactor_norms,
-            laplacian_frames,
-            inv_h2,
-            gamma,
-            first,
-            laplacian,
-            link_work,
-            lam_volumes,
-            lam_laplacian,
-            np.int64(group),
-        )
-    _sweep_group(
-        x,
-        x_start,
-        w,
-        link_points,
-        link_part_offsets,
-        cluster_offsets,
-        cluster_points,
-        cluster_shape,
-        rest_dets,
-        volume_compliances,
-        cluster_order,
-        cluster_part_offsets,
-        centre_points,
-        neighbor_offsets,
-        neighbor_indices,
-        laplacian_rest,
-        laplacian_compliances,
-        rotations,
-        cofactors,
-        cofactor_norms,
-        laplacian_frames,
-        inv_h2,
-        gamma,
-        first,
-        laplacian,
-        link_work,
-        lam_volumes,
-        lam_laplacian,
-        np.int64(SOLVER_PARTS),
-    )
+    parts_side_by_side(PartPass.SWEEP, body, state, work, laplacian, inv_h2, gamma, first)
+    _sweep_group(body, state, work, inv_h2, gamma, first, laplacian, np.int64(SOLVER_PARTS))
 
 
-@njit(cache=True)
-def _sweep_group(
-    x,
-    x_start,
-    w,
-    link_points,
-    link_part_offsets,
-    cluster_offsets,
-    cluster_points,
-    cluster_shape,
-    rest_dets,
-    volume_compliances,
-    cluster_order,
-    cluster_part_offsets,
-    centre_points,
-    neighbor_offsets,
-    neighbor_indices,
-    laplacian_rest,
-    laplacian_compliances,
-    rotations,
-    cofactors,
-    cofactor_norms,
-    laplacian_frames,
-    inv_h2,
-    gamma,
-    first,
-    laplacian,
-    link_work,
-    lam_volumes,
-    lam_laplacian,
-    group,
-):
+@njit(cache=True, **INTERNAL)
+def _sweep_group(body, state, work, inv_h2, gamma, first, laplacian, group):
     """Links, volumes and Laplacian coordinates of one group (a part, or those between)."""
     solve_links(
-        x,
-        x_start,
-        w,
-        link_points,
-        link_work,
+        state.point_positions,
+        work.x_prev,
+        work.w,
+        body.link_points,
+        work.link_work,
         gamma,
         first,
-        link_part_offsets[group],
-        link_part_offsets[group + 1],
+        body.link_part_offsets[group],
+        body.link_part_offsets[group + 1],
     )
-    solve_cluster_volumes(
-        x,
-        w,
-        cluster_offsets,
-        cluster_points,
-        cluster_shape,
-        rest_dets,
-        volume_compliances,
-        cofactors,
-        cofactor_norms,
-        lam_volumes,
-        inv_h2,
-        cluster_order,
-        cluster_part_offsets[group],
-        cluster_part_offsets[group + 1],
-    )
+    start = body.cluster_part_offsets[group]
+    stop = body.cluster_part_offsets[group + 1]
+    solve_cluster_volumes(body, state, work, inv_h2, start, stop)
     if laplacian:
-        solve_laplacian(
-            x,
-            x_start,
-            w,
-            centre_points,
-            neighbor_offsets,
-            neighbor_indices,
-            laplacian_rest,
-            laplacian_compliances,
-            rotations,
-            laplacian_frames,
-            lam_laplacian,
-            inv_h2,
-            cluster_order,
-            cluster_part_offsets[group],
-            cluster_part_offsets[group + 1],
-        )
+        solve_laplacian(body, state, work, inv_h2, start, stop)
 
 
-@njit(cache=True)
+@njit(cache=True, **INTERNAL)
 def solve_attachments(x, w, points, targets, compliances, lam, inv_h2):
     """Zero-length attachments of points to targets, per axis (soft pins and grasps)."""
     for g in range(points.shape[0]):
@@ -814,27 +617,26 @@ def solve_attachments(x, w, points, targets, compliances, lam, inv_h2):
             x[p, a] += w[p] * dl
 
 
-@njit(cache=True)
-def solve_contacts(
-    x,
-    w,
-    point_radii,
-    table_on,
-    table_height,
-    tool_kinds,
-    tool_tips,
-    tool_axes,
-    tool_radii,
-    tool_lengths,
-    contact_tools,
-    contact_normals,
-    contact_depths,
-):
+@njit(cache=True, **INTERNAL)
+def solve_contacts(body, state, control, work):
     """Non-penetration of points with the table plane and probe capsules (hard, PBD).
 
     Records per point the contact it last met (tool index, TABLE_CONTACT or NO_CONTACT), the
     contact normal and the summed normal correction (m) for friction and reaction forces.
     """
+    x = state.point_positions
+    w = work.w
+    point_radii = body.point_radii
+    table_on = control.table_on
+    table_height = control.table_height
+    tool_kinds = control.tool_kinds
+    tool_tips = work.tool_tips
+    tool_axes = work.tool_axes
+    tool_radii = control.tool_radii
+    tool_lengths = control.tool_lengths
+    contact_tools = work.contact_tools
+    contact_normals = work.contact_normals
+    contact_depths = work.contact_depths
     for p in range(x.shape[0]):
         if w[p] == 0.0:
             continue
@@ -873,28 +675,26 @@ def solve_contacts(
             contact_depths[p] += depth
 
 
-@njit(cache=True)
-def apply_friction(
-    x,
-    x_prev,
-    masses,
-    contact_tools,
-    contact_normals,
-    contact_depths,
-    tool_moves,
-    tool_friction,
-    table_friction,
-    inv_h2,
-    tool_tips,
-    force_sum,
-    torque_sum,
-):
+@njit(cache=True, **INTERNAL)
+def apply_friction(body, state, control, work, inv_h2):
     """Coulomb friction on contacts (Macklin et al. 2014, position level) and the reaction.
 
     The tangential slip relative to the contact is cancelled when below ``mu depth`` (static)
     and shortened by ``mu depth`` otherwise. Adds the normal and friction reaction on each tool
-    to ``force_sum`` / ``torque_sum`` (N, N m).
+    to ``state.tool_forces`` / ``state.tool_torques`` (N, N m; summed over the substeps).
     """
+    x = state.point_positions
+    x_prev = work.x_prev
+    masses = body.point_masses
+    contact_tools = work.contact_tools
+    contact_normals = work.contact_normals
+    contact_depths = work.contact_depths
+    tool_moves = work.tool_moves
+    tool_friction = control.tool_friction
+    table_friction = control.table_friction
+    tool_tips = work.tool_tips
+    force_sum = state.tool_forces
+    torque_sum = state.tool_torques
     for p in range(x.shape[0]):
         t = contact_tools[p]
         if t == NO_CONTACT:
@@ -937,7 +737,7 @@ def apply_friction(
             torque_sum[t, 2] += rx * ey - ry * ex
 
 
-@njit(cache=True)
+@njit(cache=True, **INTERNAL)
 def update_velocities(x, x_prev, v, inv_h):
     """``v = (x - x_start) / h`` for every point (pinned ones included: moving pins move)."""
     for p in range(x.shape[0]):
@@ -945,18 +745,26 @@ def update_velocities(x, x_prev, v, inv_h):
             v[p, k] = (x[p, k] - x_prev[p, k]) * inv_h
 
 
-@njit(cache=True)
-def damp_deformation(x, v, masses, w, point_shells, shell_count, pin_points, factor, shell_sums):
+@njit(cache=True, **INTERNAL)
+def damp_deformation(body, state, control, work, factor):
     """Damp each shell's velocities toward its rigid motion: ``v <- v_r + factor (v - v_r)``.
 
     ``v_r = v_cm + omega x (x - x_cm)`` with ``omega = I^-1 L``, fitted (mass-weighted) over the
     shell's points, or over its hard-pinned points only when it has any (a pinned body's only
     rigid motion is that of its pins: a body hanging still is damped toward rest, not toward a
-    swing). A shell held by soft pins only (``pin_points`` with ``w > 0``) is damped toward rest
+    swing). A shell held by soft pins only (pins with ``w > 0``) is damped toward rest
     (``v_r = 0``): its swing on the pins' springs is their deformation. A free shell keeps its
-    linear and angular momentum and its rigid motion exactly. ``shell_sums`` is a (shells, 22)
-    work array.
+    linear and angular momentum and its rigid motion exactly. ``work.shell_sums`` is a
+    (shells, 22) work array, one row per shell.
     """
+    x = state.point_positions
+    v = state.point_velocities
+    masses = body.point_masses
+    w = work.w
+    point_shells = body.point_shells
+    pin_points = control.pin_points
+    shell_sums = work.shell_sums
+    shell_count = shell_sums.shape[0]
     shell_sums[:, :] = 0.0
     for p in range(x.shape[0]):
         if w[p] == 0.0:
@@ -1025,7 +833,7 @@ def damp_deformation(x, v, masses, w, point_shells, shell_count, pin_points, fac
         v[p, 2] = vz + factor * (v[p, 2] - vz)
 
 
-@njit(cache=True)
+@njit(cache=True, **INTERNAL)
 def attachment_reaction(x, points, tools, lam, inv_h2, tool_tips, force_sum, torque_sum):
     """Reaction of grasped points on their tools: ``f_tool = -lambda / h^2`` per attachment."""
     for g in range(points.shape[0]):
@@ -1046,99 +854,48 @@ def attachment_reaction(x, points, tools, lam, inv_h2, tool_tips, force_sum, tor
 
 
 @njit(cache=True)
-def advance_frame(
-    inv_masses,
-    masses,
-    point_radii,
-    link_points,
-    rest_lengths,
-    link_compliances,
-    link_part_offsets,
-    cluster_offsets,
-    cluster_points,
-    cluster_shape,
-    cluster_order,
-    cluster_part_offsets,
-    cluster_volumes,
-    rest_dets,
-    volume_compliances,
-    global_compliance,
-    centre_points,
-    neighbor_offsets,
-    neighbor_indices,
-    laplacian_rest,
-    laplacian_compliances,
-    rest_radii,
-    rest_spans,
-    bulge,
-    gravity,
-    point_forces,
-    pin_points,
-    pin_start,
-    pin_end,
-    pin_compliances,
-    grasp_points,
-    grasp_tools,
-    grasp_offsets,
-    grasp_compliances,
-    tool_kinds,
-    tool_start,
-    tool_end,
-    tool_rotations,
-    tool_radii,
-    tool_lengths,
-    tool_friction,
-    table_on,
-    table_height,
-    table_friction,
-    point_shells,
-    shell_count,
-    dt,
-    substeps,
-    iterations,
-    beta,
-    damping_rate,
-    x,
-    v,
-    quaternions,
-    rotations,
-    radii,
-    w,
-    x_prev,
-    lam_volumes,
-    lam_laplacian,
-    lam_global,
-    lam_pins,
-    lam_grasps,
-    pin_targets,
-    grasp_targets,
-    gradient,
-    contact_tools,
-    contact_normals,
-    contact_depths,
-    tool_tips,
-    tool_axes,
-    tool_moves,
-    f,
-    shell_sums,
-    laplacian_frames,
-    cofactors,
-    cofactor_norms,
-    link_work,
-    force_sum,
-    torque_sum,
-):
-    """Advance one frame of ``dt`` s in ``substeps`` XPBD substeps of ``iterations`` sweeps.
+def advance_frame(body, nodes, state, control, work, settings):
+    """Advance ``state`` by one frame of ``settings.dt`` s in ``settings.substeps`` XPBD
+    substeps of ``settings.iterations`` sweeps (bundles: ``metacut.sim.xpbd.bundles``).
 
-    The sphere ``rotations`` (and ``quaternions``) on entry must be those of ``x`` (the
+    The sphere rotations (and quaternions) on entry must be those of the positions (the
     Laplacian goals turn with them); they are updated for the new positions on exit.
 
     Tools and moving pins travel linearly from their start to their end pose over the frame.
-    ``force_sum`` / ``torque_sum`` receive the mean reaction on each tool over the substeps.
+    ``state.tool_forces`` / ``state.tool_torques`` receive the mean reaction on each tool over
+    the substeps. ``nodes`` (``NodeArrays``, meshfree nodes) is passed through for node
+    constraints, to be swept serially after the sphere sweep; none are solved yet.
     """
+    x = state.point_positions
+    v = state.point_velocities
+    w = work.w
+    x_prev = work.x_prev
+    force_sum = state.tool_forces
+    torque_sum = state.tool_torques
+    pin_points = control.pin_points
+    pin_compliances = control.pin_compliances
+    pin_start = control.pin_start
+    pin_end = control.pin_end
+    grasp_points = control.grasp_points
+    grasp_tools = control.grasp_tools
+    grasp_offsets = control.grasp_offsets
+    tool_kinds = control.tool_kinds
+    tool_start = control.tool_start
+    tool_end = control.tool_end
+    tool_rotations = control.tool_rotations
+    tool_tips = work.tool_tips
+    tool_axes = work.tool_axes
+    tool_moves = work.tool_moves
+    pin_targets = work.pin_targets
+    grasp_targets = work.grasp_targets
+    dt = settings.dt
+    substeps = settings.substeps
+    iterations = settings.iterations
+    damping_rate = settings.damping_rate
     h = dt / substeps
     inv_h = 1.0 / h
     inv_h2 = inv_h * inv_h
+    inv_masses = body.point_inv_masses
     for p in range(w.shape[0]):
         w[p] = inv_masses[p]
     for k in range(pin_points.shape[0]):
@@ -1146,14 +903,22 @@ def advance_frame(
             w[pin_points[k]] = 0.0
     force_sum[:, :] = 0.0
     torque_sum[:, :] = 0.0
-    use_global = np.isfinite(global_compliance)
+    use_global = np.isfinite(settings.global_compliance)
     # Contacts need the table or a probe; graspers only hold points.
-    contacts = table_on
+    contacts = control.table_on
     for t in range(tool_kinds.shape[0]):
         contacts = contacts or tool_kinds[t] == PROBE
-    gamma = beta * inv_h
+    gamma = settings.link_damping * inv_h
     decay = np.exp(-damping_rate * dt)
-    link_frame_start(w, link_points, rest_lengths, link_compliances, inv_h2, gamma, link_work)
+    link_frame_start(
+        w,
+        body.link_points,
+        body.link_rest_lengths,
+        body.link_compliances,
+        inv_h2,
+        gamma,
+        work.link_work,
+    )
     for s in range(substeps):
         alpha = (s + 1.0) / substeps
         for t in range(tool_kinds.shape[0]):
@@ -1174,146 +939,45 @@ def advance_frame(
                     + tool_rotations[t, a, 1] * grasp_offsets[g, 1]
                     + tool_rotations[t, a, 2] * grasp_offsets[g, 2]
                 )
-        predict(x, v, x_prev, w, gravity, point_forces, h)
+        predict(x, v, x_prev, w, control.gravity, control.point_forces, h)
         for k in range(pin_points.shape[0]):
             if pin_compliances[k] == 0.0:
                 for a in range(3):
                     x[pin_points[k], a] = pin_targets[k, a]
-        lam_volumes[:] = 0.0
-        lam_laplacian[:, :] = 0.0
-        lam_global[:] = 0.0
-        lam_pins[:, :] = 0.0
-        lam_grasps[:, :] = 0.0
-        contact_depths[:] = 0.0
-        contact_tools[:] = NO_CONTACT
-        substep_start(
-            x_prev,
-            w,
-            masses,
-            cluster_offsets,
-            cluster_points,
-            cluster_shape,
-            cluster_volumes,
-            cluster_order,
-            cluster_part_offsets,
-            centre_points,
-            neighbor_offsets,
-            neighbor_indices,
-            use_global,
-            cofactors,
-            cofactor_norms,
-            laplacian_frames,
-            gradient,
-        )
+        work.lam_volumes[:] = 0.0
+        work.lam_laplacian[:, :] = 0.0
+        work.lam_global[:] = 0.0
+        work.lam_pins[:, :] = 0.0
+        work.lam_grasps[:, :] = 0.0
+        work.contact_depths[:] = 0.0
+        work.contact_tools[:] = NO_CONTACT
+        substep_start(body, state, work, use_global)
         for iteration in range(iterations):
-            sweep(
-                x,
-                x_prev,
-                w,
-                link_points,
-                link_part_offsets,
-                cluster_offsets,
-                cluster_points,
-                cluster_shape,
-                rest_dets,
-                volume_compliances,
-                cluster_order,
-                cluster_part_offsets,
-                centre_points,
-                neighbor_offsets,
-                neighbor_indices,
-                laplacian_rest,
-                laplacian_compliances,
-                rotations,
-                cofactors,
-                cofactor_norms,
-                laplacian_frames,
-                inv_h2,
-                gamma,
-                iteration == 0,
-                iteration == 0,
-                link_work,
-                lam_volumes,
-                lam_laplacian,
-            )
-            solve_attachments(x, w, pin_points, pin_targets, pin_compliances, lam_pins, inv_h2)
+            sweep(body, state, work, inv_h2, gamma, iteration == 0, iteration == 0)
+            # Meshfree node constraints (``nodes``) go here: one serial Gauss-Seidel pass.
+            solve_attachments(x, w, pin_points, pin_targets, pin_compliances, work.lam_pins, inv_h2)
             solve_attachments(
                 x,
                 w,
                 grasp_points,
                 grasp_targets,
-                grasp_compliances,
-                lam_grasps,
+                control.grasp_compliances,
+                work.lam_grasps,
                 inv_h2,
             )
             if use_global and iteration == iterations - 1:
-                solve_global_volume(
-                    x,
-                    w,
-                    cluster_offsets,
-                    cluster_points,
-                    cluster_shape,
-                    rest_dets,
-                    cluster_volumes,
-                    global_compliance,
-                    gradient,
-                    lam_global,
-                    inv_h2,
-                )
+                solve_global_volume(body, state, work, settings.global_compliance, inv_h2)
             if contacts:
-                solve_contacts(
-                    x,
-                    w,
-                    point_radii,
-                    table_on,
-                    table_height,
-                    tool_kinds,
-                    tool_tips,
-                    tool_axes,
-                    tool_radii,
-                    tool_lengths,
-                    contact_tools,
-                    contact_normals,
-                    contact_depths,
-                )
+                solve_contacts(body, state, control, work)
         if contacts:
-            apply_friction(
-                x,
-                x_prev,
-                masses,
-                contact_tools,
-                contact_normals,
-                contact_depths,
-                tool_moves,
-                tool_friction,
-                table_friction,
-                inv_h2,
-                tool_tips,
-                force_sum,
-                torque_sum,
-            )
+            apply_friction(body, state, control, work, inv_h2)
         attachment_reaction(
-            x, grasp_points, grasp_tools, lam_grasps, inv_h2, tool_tips, force_sum, torque_sum
+            x, grasp_points, grasp_tools, work.lam_grasps, inv_h2, tool_tips, force_sum, torque_sum
         )
         update_velocities(x, x_prev, v, inv_h)
     if damping_rate > 0.0:
-        damp_deformation(x, v, masses, w, point_shells, shell_count, pin_points, decay, shell_sums)
-    sphere_frames(
-        x,
-        cluster_offsets,
-        cluster_points,
-        cluster_shape,
-        centre_points,
-        neighbor_offsets,
-        neighbor_indices,
-        rest_radii,
-        rest_spans,
-        bulge,
-        quaternions,
-        rotations,
-        radii,
-        f,
-    )
+        damp_deformation(body, state, control, work, decay)
+    sphere_frames(body, state, work, settings.radius_rule)
     for t in range(force_sum.shape[0]):
         for a in range(3):
             force_sum[t, a] /= substeps
@@ -1321,19 +985,18 @@ def advance_frame(
 
 
 @njit(cache=True)
-def rest_measures(
-    x,
-    cluster_offsets,
-    cluster_points,
-    cluster_shape,
-    centre_points,
-    neighbor_offsets,
-    neighbor_indices,
-    rest_dets,
-    laplacian_rest,
-):
-    """``det F`` of every cluster and the Laplacian offsets at ``x``, with the very arithmetic
-    of the constraint kernels, so that the rest state is an exact equilibrium (no drift)."""
+def rest_measures(x, body):
+    """``det F`` of every cluster and the Laplacian offsets at ``x`` into
+    ``body.cluster_rest_dets`` and ``body.laplacian_rest``, with the very arithmetic of the
+    constraint kernels, so that the rest state is an exact equilibrium (no drift)."""
+    cluster_offsets = body.cluster_offsets
+    cluster_points = body.cluster_points
+    cluster_shape = body.cluster_shape
+    centre_points = body.sphere_centre_points
+    neighbor_offsets = body.sphere_neighbor_offsets
+    neighbor_indices = body.sphere_neighbor_indices
+    rest_dets = body.cluster_rest_dets
+    laplacian_rest = body.laplacian_rest
     for i in range(cluster_offsets.shape[0] - 1):
         f00, f01, f02, f10, f11, f12, f20, f21, f22 = cluster_gradient(
             x, cluster_points, cluster_shape, cluster_offsets[i], cluster_offsets[i + 1]

@@ -9,6 +9,14 @@ from metacut.model.body import SOLVER_PARTS, BodyModel
 from metacut.model.control import Control
 from metacut.model.state import BodyState
 from metacut.sim.xpbd import kernels
+from metacut.sim.xpbd.bundles import (
+    BodyArrays,
+    ControlArrays,
+    Settings,
+    StateArrays,
+    WorkArrays,
+    empty_nodes,
+)
 
 #: Compliance of a grasp attachment, m/N (1e7 N/m: a held point lags 0.1 mm under 1 kN).
 GRASP_COMPLIANCE = 1e-7
@@ -57,55 +65,99 @@ class SolverXPBD:
         points = model.point_count
         spheres = model.sphere_count
         self._inv_masses = 1.0 / model.point_masses
-        self._w = np.empty(points)
-        self._x_prev = np.empty((points, 3))
-        self._lam_volumes = np.empty(spheres)
-        self._lam_laplacian = np.empty((spheres, 3))
-        self._lam_global = np.empty(1)
-        self._gradient = np.empty((points, 3))
-        self._contact_tools = np.empty(points, dtype=np.int64)
-        self._contact_normals = np.zeros((points, 3))
-        self._contact_depths = np.empty(points)
-        self._f = np.empty((SOLVER_PARTS, 4, 3, 3))
-        self._shell_sums = np.empty((model.shell_count, 22))
-        self._laplacian_frames = np.empty((spheres, 12))
-        self._cofactors = np.empty((spheres, 9))
-        self._cofactor_norms = np.empty(spheres)
-        self._link_work = np.empty((model.link_count, 8))
         self._rest_spans = _neighbor_spans(model, model.point_rest_positions)
         #: Pan's radius rule runs with volume preservation only.
         self.radius_rule = bool(np.isfinite(model.volume_compliances).any())
         self._rest_dets = np.empty(spheres)
         self._laplacian_rest = np.empty((spheres, 3))
-        kernels.rest_measures(
-            model.point_rest_positions,
-            model.cluster_offsets,
-            model.cluster_points,
-            model.cluster_shape,
-            model.sphere_centre_points,
-            model.sphere_neighbor_offsets,
-            model.sphere_neighbor_indices,
-            self._rest_dets,
-            self._laplacian_rest,
+        self._body = self._body_arrays(model)
+        kernels.rest_measures(model.point_rest_positions, self._body)
+        self._nodes = empty_nodes()
+        self._work = WorkArrays(
+            w=np.empty(points),
+            x_prev=np.empty((points, 3)),
+            lam_volumes=np.empty(spheres),
+            lam_laplacian=np.empty((spheres, 3)),
+            lam_global=np.empty(1),
+            lam_pins=np.empty((0, 3)),
+            lam_grasps=np.empty((0, 3)),
+            pin_targets=np.empty((0, 3)),
+            grasp_targets=np.empty((0, 3)),
+            gradient=np.empty((points, 3)),
+            contact_tools=np.empty(points, dtype=np.int64),
+            contact_normals=np.zeros((points, 3)),
+            contact_depths=np.empty(points),
+            tool_tips=np.empty((0, 3)),
+            tool_axes=np.empty((0, 3)),
+            tool_moves=np.empty((0, 3)),
+            frame_scratch=np.empty((SOLVER_PARTS, 4, 3, 3)),
+            shell_sums=np.empty((model.shell_count, 22)),
+            laplacian_frames=np.empty((spheres, 12)),
+            cofactors=np.empty((spheres, 9)),
+            cofactor_norms=np.empty(spheres),
+            link_work=np.empty((model.link_count, 8)),
         )
+        self._grasp_compliances = np.empty(0)
         self._no_forces = np.zeros((points, 3))
         self._tool_start: np.ndarray | None = None
         self._pin_start: np.ndarray | None = None
         self._sized: tuple[int, int, int] = (-1, -1, -1)
+
+    @property
+    def model(self) -> BodyModel:
+        """The body; assigning another (same sizes, e.g. other compliances) rebinds the
+        kernels' BodyArrays to its arrays (the rest measures stay those of the first)."""
+        return self._model
+
+    @model.setter
+    def model(self, model: BodyModel) -> None:
+        self._model = model
+        if hasattr(self, "_body"):
+            self._body = self._body_arrays(model)
+
+    def _body_arrays(self, model: BodyModel) -> BodyArrays:
+        """The kernels' view of ``model`` with the solver's rest measures."""
+        return BodyArrays(
+            point_inv_masses=self._inv_masses,
+            point_masses=model.point_masses,
+            point_radii=model.point_radii,
+            point_shells=model.point_shells,
+            link_points=model.link_points,
+            link_rest_lengths=model.link_rest_lengths,
+            link_compliances=model.link_compliances,
+            link_part_offsets=model.link_part_offsets,
+            cluster_offsets=model.cluster_offsets,
+            cluster_points=model.cluster_points,
+            cluster_shape=model.cluster_shape,
+            cluster_order=model.cluster_order,
+            cluster_part_offsets=model.cluster_part_offsets,
+            cluster_volumes=model.cluster_volumes,
+            cluster_rest_dets=self._rest_dets,
+            volume_compliances=model.volume_compliances,
+            sphere_centre_points=np.ascontiguousarray(model.sphere_centre_points),
+            sphere_neighbor_offsets=model.sphere_neighbor_offsets,
+            sphere_neighbor_indices=model.sphere_neighbor_indices,
+            laplacian_rest=self._laplacian_rest,
+            laplacian_compliances=model.laplacian_compliances,
+            sphere_rest_radii=model.sphere_rest_radii,
+            sphere_rest_spans=self._rest_spans,
+        )
 
     def _size_work(self, control: Control) -> None:
         sizes = (control.pin_points.shape[0], control.grasp_points.shape[0], control.tool_count)
         if sizes == self._sized:
             return
         pins, grasps, tools = sizes
-        self._lam_pins = np.empty((pins, 3))
-        self._pin_targets = np.empty((pins, 3))
-        self._lam_grasps = np.empty((grasps, 3))
-        self._grasp_targets = np.empty((grasps, 3))
+        self._work = self._work._replace(
+            lam_pins=np.empty((pins, 3)),
+            pin_targets=np.empty((pins, 3)),
+            lam_grasps=np.empty((grasps, 3)),
+            grasp_targets=np.empty((grasps, 3)),
+            tool_tips=np.empty((tools, 3)),
+            tool_axes=np.empty((tools, 3)),
+            tool_moves=np.empty((tools, 3)),
+        )
         self._grasp_compliances = np.full(grasps, GRASP_COMPLIANCE)
-        self._tool_tips = np.empty((tools, 3))
-        self._tool_axes = np.empty((tools, 3))
-        self._tool_moves = np.empty((tools, 3))
         if self._pin_start is None or self._pin_start.shape[0] != pins:
             self._pin_start = control.pin_targets.copy()
         if self._tool_start is None or self._tool_start.shape[0] != tools:
@@ -129,98 +181,56 @@ class SolverXPBD:
         if state_out is not state_in:
             state_out.copy_from(state_in)
         self._size_work(control)
-        model = self.model
         tools = control.tool_count
         if state_out.tool_forces.shape[0] != tools:
             state_out.tool_forces = np.zeros((tools, 3))
             state_out.tool_torques = np.zeros((tools, 3))
-        table_on = control.table_height is not None
-        forces = self._point_forces(control)
+        material = self.model.material
         kernels.advance_frame(
-            self._inv_masses,
-            model.point_masses,
-            model.point_radii,
-            model.link_points,
-            model.link_rest_lengths,
-            model.link_compliances,
-            model.link_part_offsets,
-            model.cluster_offsets,
-            model.cluster_points,
-            model.cluster_shape,
-            model.cluster_order,
-            model.cluster_part_offsets,
-            model.cluster_volumes,
-            self._rest_dets,
-            model.volume_compliances,
-            self.global_compliance,
-            model.sphere_centre_points,
-            model.sphere_neighbor_offsets,
-            model.sphere_neighbor_indices,
-            self._laplacian_rest,
-            model.laplacian_compliances,
-            model.sphere_rest_radii,
-            self._rest_spans,
-            self.radius_rule,
-            np.asarray(control.gravity, dtype=np.float64),
-            forces,
-            control.pin_points,
-            self._pin_start,
-            control.pin_targets,
-            control.pin_compliances,
-            control.grasp_points,
-            control.grasp_tools,
-            control.grasp_offsets,
-            self._grasp_compliances,
-            control.tool_kinds,
-            self._tool_start,
-            control.tool_positions,
-            control.tool_rotations,
-            control.tool_radii,
-            control.tool_lengths,
-            control.tool_friction,
-            table_on,
-            float(control.table_height) if table_on else 0.0,
-            float(control.table_friction),
-            model.point_shells,
-            model.shell_count,
-            float(dt),
-            self.substeps,
-            self.iterations,
-            float(model.material.link_damping),
-            float(model.material.damping),
-            state_out.point_positions,
-            state_out.point_velocities,
-            state_out.sphere_quaternions,
-            state_out.sphere_rotations,
-            state_out.sphere_radii,
-            self._w,
-            self._x_prev,
-            self._lam_volumes,
-            self._lam_laplacian,
-            self._lam_global,
-            self._lam_pins,
-            self._lam_grasps,
-            self._pin_targets,
-            self._grasp_targets,
-            self._gradient,
-            self._contact_tools,
-            self._contact_normals,
-            self._contact_depths,
-            self._tool_tips,
-            self._tool_axes,
-            self._tool_moves,
-            self._f,
-            self._shell_sums,
-            self._laplacian_frames,
-            self._cofactors,
-            self._cofactor_norms,
-            self._link_work,
-            state_out.tool_forces,
-            state_out.tool_torques,
+            self._body,
+            self._nodes,
+            _state_arrays(state_out),
+            self._control_arrays(control),
+            self._work,
+            Settings(
+                dt=float(dt),
+                substeps=int(self.substeps),
+                iterations=int(self.iterations),
+                link_damping=float(material.link_damping),
+                damping_rate=float(material.damping),
+                global_compliance=float(self.global_compliance),
+                radius_rule=self.radius_rule,
+            ),
         )
         np.copyto(self._tool_start, control.tool_positions)
         np.copyto(self._pin_start, control.pin_targets)
         state_out.time = state_in.time + dt
+
+    def _control_arrays(self, control: Control) -> ControlArrays:
+        """The kernels' view of ``control`` over the coming frame (references, no copies)."""
+        table_on = control.table_height is not None
+        return ControlArrays(
+            gravity=np.asarray(control.gravity, dtype=np.float64),
+            point_forces=self._point_forces(control),
+            pin_points=control.pin_points,
+            pin_start=self._pin_start,
+            pin_end=control.pin_targets,
+            pin_compliances=control.pin_compliances,
+            grasp_points=control.grasp_points,
+            grasp_tools=control.grasp_tools,
+            grasp_offsets=control.grasp_offsets,
+            grasp_compliances=self._grasp_compliances,
+            tool_kinds=control.tool_kinds,
+            tool_start=self._tool_start,
+            tool_end=control.tool_positions,
+            tool_rotations=control.tool_rotations,
+            tool_radii=control.tool_radii,
+            tool_lengths=control.tool_lengths,
+            tool_friction=control.tool_friction,
+            table_on=table_on,
+            table_height=float(control.table_height) if table_on else 0.0,
+            table_friction=float(control.table_friction),
+        )
 
     def _point_forces(self, control: Control) -> np.ndarray:
         """The control's (P, 3) point forces, N (zeros when it gives none)."""
@@ -278,23 +288,20 @@ class SolverXPBD:
     def update_frames(self, state: BodyState) -> None:
         """Recompute the sphere rotations (and, with volume preservation, Pan's radii) of
         ``state`` from its point positions."""
-        model = self.model
-        kernels.sphere_frames(
-            state.point_positions,
-            model.cluster_offsets,
-            model.cluster_points,
-            model.cluster_shape,
-            model.sphere_centre_points,
-            model.sphere_neighbor_offsets,
-            model.sphere_neighbor_indices,
-            model.sphere_rest_radii,
-            self._rest_spans,
-            self.radius_rule,
-            state.sphere_quaternions,
-            state.sphere_rotations,
-            state.sphere_radii,
-            self._f,
-        )
+        kernels.sphere_frames(self._body, _state_arrays(state), self._work, self.radius_rule)
+
+
+def _state_arrays(state: BodyState) -> StateArrays:
+    """The kernels' view of ``state`` (references to its arrays)."""
+    return StateArrays(
+        point_positions=state.point_positions,
+        point_velocities=state.point_velocities,
+        sphere_quaternions=state.sphere_quaternions,
+        sphere_rotations=state.sphere_rotations,
+        sphere_radii=state.sphere_radii,
+        tool_forces=state.tool_forces,
+        tool_torques=state.tool_torques,
+    )
 
 
 def _neighbor_spans(model: BodyModel, positions: np.ndarray) -> np.ndarray:
