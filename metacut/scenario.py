@@ -81,13 +81,23 @@ class InstrumentKind(StrEnum):
 
     GRASPER = "grasper"
     PROBE = "probe"
+    SCALPEL = "scalpel"
 
 
 class GripAction(StrEnum):
-    """A grasper keyframe's ``action``."""
+    """A keyframe's ``action``: a grasper closes or opens, a scalpel presses or lifts."""
 
     CLOSE = "close"
     OPEN = "open"
+    PRESS = "press"
+    LIFT = "lift"
+
+
+#: The actions each instrument kind takes, engaging first.
+KIND_ACTIONS = {
+    "grasper": (GripAction.CLOSE, GripAction.OPEN),
+    "scalpel": (GripAction.PRESS, GripAction.LIFT),
+}
 
 
 @dataclass(frozen=True)
@@ -199,7 +209,8 @@ class Keyframe:
         rotation: the tool's 3x3 rotation matrix written row by row (as numpy reads nested
             lists); its columns are the tool's axes in world coordinates. None: not given.
         closed: for a grasper, the jaw state from this time on (``action = "close"`` is
-            ``closed = true``); None leaves the state as it was.
+            ``closed = true``); for a scalpel, whether the blade is pressed (``action =
+            "press"``; ``"lift"`` ends the stroke); None leaves the state as it was.
     """
 
     time: float
@@ -210,7 +221,7 @@ class Keyframe:
 
 @dataclass(frozen=True)
 class InstrumentSpec:
-    """One ``[[instruments]]`` entry: a grasper or probe following its keyframes.
+    """One ``[[instruments]]`` entry: a grasper, probe or scalpel following its keyframes.
 
     The position is interpolated linearly between keyframes and held before the first and
     after the last; the rotation is interpolated (slerp) between the keyframes that give one
@@ -218,11 +229,12 @@ class InstrumentSpec:
 
     Attributes:
         name: used in metrics column names; letters, digits and '_'.
-        kind: grasper or probe.
+        kind: grasper, probe or scalpel.
         keyframes: at least one, in increasing time.
         jaw_radius: m, graspers only: the radius of the region the jaws capture.
         radius: m, probes only: the capsule's radius.
-        length: m, probes only: the shaft's length from the tip along the tool's +y axis.
+        length: m, probes: the shaft's length from the tip along the tool's +y axis;
+            scalpels: the blade's.
         friction: probes only: Coulomb coefficient of the contact, >= 0 (default 0.3).
     """
 
@@ -628,6 +640,7 @@ _TABLE_KEYS = ("height", "friction")
 _SIZE_KEYS = {
     InstrumentKind.GRASPER: ("jaw_radius",),
     InstrumentKind.PROBE: ("radius", "length"),
+    InstrumentKind.SCALPEL: ("length",),
 }
 _PROBE_FRICTION = 0.3  # Simulation.add_probe's default
 _INSTRUMENT_KEYS = ("name", "kind", "jaw_radius", "radius", "length", "friction", "keyframes")
@@ -640,7 +653,7 @@ _EXAMPLES = {
     "center": "center = [0.09, -0.01, 0.0] (m, on the surface)",
     "force": "force = [0.0, 0.01, 0.0] (N)",
     "height": "height = -0.05 (m)",
-    "kind": 'kind = "grasper" or kind = "probe"',
+    "kind": 'kind = "grasper", "probe" or "scalpel"',
     "jaw_radius": "jaw_radius = 0.01 (m)",
     "radius": "radius = 0.005 (m)",
     "length": "length = 0.1 (m)",
@@ -1055,7 +1068,7 @@ class _ScenarioReader:
         kind = InstrumentKind(kind_text)
         for other_kind, names in _SIZE_KEYS.items():
             for name in names:
-                if other_kind is not kind and name in section:
+                if other_kind is not kind and name in section and name not in _SIZE_KEYS[kind]:
                     wanted = " and ".join(_SIZE_KEYS[kind])
                     raise self.error(
                         (*key, name),
@@ -1075,7 +1088,7 @@ class _ScenarioReader:
         elif "friction" in section:
             raise self.error(
                 (*key, "friction"),
-                "friction is a probe key; a grasper holds what it captures",
+                f"friction is a probe key; a {kind.value} has no contact friction",
                 "remove friction",
             )
         name = self.column_name(key, section, f"{kind.value}{key[-1]}", taken, "instrument")
@@ -1093,26 +1106,29 @@ class _ScenarioReader:
             for name in ("action", "closed"):
                 if name in section:
                     raise self.error(
-                        (*key, name), "a probe has no jaws", f"remove {name} (graspers only)"
+                        (*key, name),
+                        "a probe has no jaws or blade",
+                        f"remove {name} (graspers and scalpels only)",
                     )
+        engage, release = KIND_ACTIONS.get(kind.value, (GripAction.CLOSE, GripAction.OPEN))
         if "action" in section and "closed" in section:
             raise self.error(
                 (*key, "closed"),
                 "given together with action",
-                'keep either action = "close"/"open" or closed = true/false',
+                f'keep either action = "{engage}"/"{release}" or closed = true/false',
             )
         closed = None
         if "closed" in section:
             closed = self.boolean((*key, "closed"), section["closed"])
         elif "action" in section:
             action = self.string((*key, "action"), section["action"])
-            if action not in tuple(GripAction):
+            if action not in (engage.value, release.value):
                 raise self.error(
                     (*key, "action"),
-                    f"unknown action {action!r}",
-                    _suggestion(action, [grip.value for grip in GripAction]),
+                    f"unknown action {action!r} for a {kind.value}",
+                    _suggestion(action, [engage.value, release.value]),
                 )
-            closed = GripAction(action) is GripAction.CLOSE
+            closed = GripAction(action) is engage
         return Keyframe(
             time=self.number((*key, "time"), section["time"], "s", minimum=0.0),
             position=self.vector((*key, "position"), section["position"], "m"),

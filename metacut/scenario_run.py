@@ -188,6 +188,8 @@ def scenario_simulation(scenario: Scenario, *, progress: bool = False) -> Any:
         start = spec.position_at(0.0)
         if spec.kind is InstrumentKind.GRASPER:
             tool = sim.add_grasper(jaw_radius=spec.jaw_radius, position=start)
+        elif spec.kind is InstrumentKind.SCALPEL:
+            tool = sim.add_scalpel(length=spec.length, position=start)
         else:
             tool = sim.add_probe(
                 radius=spec.radius, length=spec.length, friction=spec.friction, position=start
@@ -248,10 +250,22 @@ class ScenarioDriver:
             if spec.kind is InstrumentKind.GRASPER and spec.closed_at(now) != tool.is_closed:
                 self._act(spec, tool, now=now)
             _move(tool, spec, after)
+            if spec.kind is InstrumentKind.SCALPEL and spec.closed_at(now) != tool.is_pressed:
+                self._cut(spec, tool, now=now)
         for spec, load in zip(self.scenario.loads, self.loads, strict=True):
             force = spec.force_at(0.5 * (now + after))
             if not np.array_equal(force, load.force):
                 load.force = force
+
+    def _cut(self, spec: InstrumentSpec, tool: Any, *, now: float) -> None:
+        """Press or lift a scalpel (a lift finishes the stroke: the cut organ)."""
+        event: dict[str, Any] = {"instrument": spec.name, "time_s": now}
+        if tool.is_pressed:
+            tool.lift()
+            self.events.append({**event, "action": "lift"})
+        else:
+            tool.press()
+            self.events.append({**event, "action": "press"})
 
     def _act(self, spec: InstrumentSpec, tool: Any, *, now: float) -> None:
         event: dict[str, Any] = {"instrument": spec.name, "time_s": now}

@@ -16,12 +16,19 @@ import numpy as np
 
 from metacut.errors import SimulationError
 from metacut.geometry.regions import REGION_TYPES, Region, SurfaceSpot
+from metacut.geometry.skin_binding import bind_skin
+from metacut.geometry.surface_query import SurfaceQuery
+from metacut.geometry.swept_surface import SweptSurface
 from metacut.model.body import BodyModel, build_body
 from metacut.model.control import Control, ToolKind
 from metacut.model.material import Material
 from metacut.model.organ import Organ
 from metacut.model.pin_hold import Hold, attachment_compliances, points_hold, region_hold
 from metacut.model.state import BodyState, rest_state
+from metacut.scalpel import TOUGHNESS, Stroke, begin_stroke, blade_polyline, end_stroke
+from metacut.sim.cutting.cutter import Cutter
+from metacut.sim.cutting.finish import Finished, cut_link_mask
+from metacut.sim.cutting.pieces import Piece, body_pieces
 from metacut.sim.skinning import (
     eval_skin,
     locality_order,
@@ -244,6 +251,50 @@ class Probe(Tool):
     kind = ToolKind.PROBE
 
 
+class Scalpel(Tool):
+    """A straight blade of ``length`` m from the tip along the tool's +y; its edge faces -z.
+
+    ``press()`` starts a stroke (tissue the blade passes through from then on separates),
+    ``lift()`` ends it. ``force`` is the cutting resistance: ``toughness x depth`` (J/m^2 x m
+    of blade inside the tissue) against the blade's motion, over the last frame; the tissue at
+    the edge feels the opposite force.
+    """
+
+    kind = ToolKind.SCALPEL
+
+    def __init__(self, sim: Simulation, index: int, length: float, toughness: float) -> None:
+        super().__init__(sim, index, 0.0, length)
+        self.toughness = toughness
+        self._pressed = False
+        self.strokes = 0
+
+    @property
+    def is_pressed(self) -> bool:
+        return self._pressed
+
+    def press(self) -> None:
+        """Start a stroke at the blade's current pose."""
+        if self._pressed:
+            return
+        self._sim._begin_stroke(self)
+        self._pressed = True
+
+    def lift(self) -> None:
+        """End the stroke: its nodes turn back into spheres (the cut organ)."""
+        if not self._pressed:
+            return
+        self._pressed = False
+        self._sim._end_stroke(self)
+        self.strokes += 1
+
+    def blade(self) -> np.ndarray:
+        """(BLADE_SEGMENTS + 1, 3) blade samples in the world at its target pose, m."""
+        control = self._sim.control
+        return blade_polyline(
+            control.tool_positions[self.index], control.tool_rotations[self.index], self.length
+        )
+
+
 class Simulation:
     """A deformable organ driven by gravity, pins, a table and instruments.
 
@@ -255,6 +306,7 @@ class Simulation:
         substeps, iterations: XPBD substeps per frame and sweeps per substep.
         volume_preservation: volume terms and Pan's radius rule on (False: links only).
         laplacian_weight: strength of the rotation-aware Laplacian-coordinate constraints.
+        node_spacing: lattice spacing of the meshfree nodes a scalpel makes, m.
     """
 
     def __init__(
@@ -268,29 +320,61 @@ class Simulation:
         iterations: int = 2,
         volume_preservation: bool = True,
         laplacian_weight: float = 0.05,
+        node_spacing: float = 0.005,
     ) -> None:
         if not isinstance(organ, Organ):
             raise SimulationError(
                 f"Simulation needs an Organ (metacut.load_organ / default_organ), got "
                 f"{type(organ).__name__}"
             )
-        self.organ = organ
         self.material = Material() if material is None else material
         self.frame_dt = _positive("frame_dt", frame_dt, "s")
+        self.node_spacing = _positive("node_spacing", node_spacing, "m")
+        self._settings = {
+            "laplacian_weight": laplacian_weight,
+            "volume_preservation": volume_preservation,
+            "substeps": substeps,
+            "iterations": iterations,
+        }
+        self.control = Control(gravity=_vector("gravity", gravity))
+        self.pins: list[Pin] = []
+        self.loads: list[Load] = []
+        self.tools: list[Tool] = []
+        self.frame = 0
+        self.load_work = 0.0
+        self.timers: dict[str, float] = {"instruments": 0.0, "solver": 0.0, "skinning": 0.0}
+        self._cutter: Cutter | None = None
+        self._stroke: Stroke | None = None
+        self._surface_query: SurfaceQuery | None = None
+        self.stroke_seconds: list[float] = []
+        self.stroke_peak_nodes: list[int] = []
+        self._load_organ(organ)
+        normals = self.state.surface_normals
+        self._backup: BodyState = rest_state(self.model, self._rest_vertices, normals)
+
+    def _load_organ(self, organ: Organ) -> None:
+        """Model, solver, rest state and skin binding of ``organ``."""
+        self.organ = organ
+        settings = self._settings
         self._free_model = build_body(
             organ,
             self.material,
-            laplacian_weight=laplacian_weight,
-            volume_preservation=volume_preservation,
+            laplacian_weight=settings["laplacian_weight"],
+            volume_preservation=settings["volume_preservation"],
         )
+        self._cut_sweep: SweptSurface | None = None
+        if len(organ.cut_triangles):
+            self._cut_sweep = SweptSurface()
+            self._cut_sweep.append_triangles(organ.cut_triangles, 0)
+            across = cut_link_mask(self._free_model, self._crosses_cuts)
+            self._free_model.link_compliances[across] = np.inf
         self.model: BodyModel = self._free_model
         self.solver = SolverXPBD(
             self.model,
-            substeps=substeps,
-            iterations=iterations,
-            global_volume=volume_preservation,
+            substeps=settings["substeps"],
+            iterations=settings["iterations"],
+            global_volume=settings["volume_preservation"],
         )
-        self.control = Control(gravity=_vector("gravity", gravity))
         surface = organ.surface
         self._faces = np.ascontiguousarray(surface.faces, dtype=np.int64)
         self._rest_vertices = np.ascontiguousarray(surface.vertices, dtype=np.float64)
@@ -309,7 +393,6 @@ class Simulation:
             normals,
         )
         self.state: BodyState = rest_state(self.model, self._rest_vertices, normals)
-        self._backup: BodyState = rest_state(self.model, self._rest_vertices, normals)
         # Validates the binding arrays once (per frame they go unchecked to skin_frame).
         np.take(
             self.state.point_positions, self.model.sphere_centre_points, axis=0, out=self._centres
@@ -326,12 +409,6 @@ class Simulation:
             sphere_maps_out=self._sphere_maps,
         )
         self._bind_in_locality_order(skin_indices, skin_weights)
-        self.pins: list[Pin] = []
-        self.loads: list[Load] = []
-        self.tools: list[Tool] = []
-        self.frame = 0
-        self.load_work = 0.0
-        self.timers: dict[str, float] = {"instruments": 0.0, "solver": 0.0, "skinning": 0.0}
 
     def _bind_in_locality_order(self, skin_indices: np.ndarray, skin_weights: np.ndarray) -> None:
         """The per-frame skin binding, stored in Morton order of the rest vertices (results
@@ -508,6 +585,22 @@ class Simulation:
         self._add_tool(tool, position, radius, length, friction)
         return tool
 
+    def add_scalpel(
+        self,
+        *,
+        length: float = 0.03,
+        toughness: float = TOUGHNESS,
+        position: Sequence[float] | None = None,
+    ) -> Scalpel:
+        """A scalpel: a straight blade of ``length`` m from its tip along the tool's +y axis,
+        edge toward -z. ``press()`` / ``lift()`` start and end a stroke; ``toughness`` (J/m^2)
+        sets the cutting resistance ``toughness x depth`` it feels (docs/cutting.md)."""
+        length = _positive("scalpel length", length, "m")
+        toughness = _positive("scalpel toughness", toughness, "J/m^2", allow_zero=True)
+        tool = Scalpel(self, len(self.tools), length, toughness)
+        self._add_tool(tool, position, 0.0, length, 0.0)
+        return tool
+
     def _add_tool(
         self,
         tool: Tool,
@@ -606,6 +699,125 @@ class Simulation:
         control.grasp_tools = np.concatenate(tools) if tools else np.zeros(0, dtype=np.int64)
         control.grasp_offsets = np.concatenate(offsets) if offsets else np.zeros((0, 3))
 
+    # -- cutting --------------------------------------------------------------------------
+
+    def _begin_stroke(self, scalpel: Scalpel) -> None:
+        if self._stroke is not None:
+            raise SimulationError(
+                "another scalpel stroke is running; lift() that scalpel before pressing this one"
+            )
+        self._stroke = begin_stroke(self, scalpel)
+
+    def _use_stroke_model(self, stroke: Stroke) -> None:
+        """Run on the stroke's model: the same body with node slots reserved after it."""
+        old_solver = self.solver
+        self._free_model = stroke.free_model
+        self.model = stroke.model
+        self.solver = SolverXPBD(
+            self.model,
+            substeps=self._settings["substeps"],
+            iterations=self._settings["iterations"],
+            global_volume=self._settings["volume_preservation"],
+        )
+        self.solver.carry_poses(old_solver)
+        self.solver.use_nodes(stroke.region)
+        extra = stroke.region.capacity
+        state = self.state
+        state.point_positions = np.concatenate([state.point_positions, np.zeros((extra, 3))])
+        state.point_velocities = np.concatenate([state.point_velocities, np.zeros((extra, 3))])
+        self._backup = rest_state(self.model, self._rest_vertices, state.surface_normals)
+        self._rebuild_loads()
+
+    def _end_stroke(self, scalpel: Scalpel) -> None:
+        stroke = self._stroke
+        if stroke is None or stroke.scalpel is not scalpel:
+            return
+        self._stroke = None
+        self.stroke_peak_nodes.append(stroke.peak_nodes)
+        self.stroke_seconds.append(end_stroke(self, stroke))
+        self.state.tool_forces[scalpel.index] = 0.0
+
+    def _continue_with(self, finished: Finished) -> None:
+        """Go on with the cut organ: new model, solver and skin; the same time, tools, pins
+        and loads; point positions and velocities from the stroke's end."""
+        old_solver = self.solver
+        time_now = self.state.time
+        forces = self.state.tool_forces
+        torques = self.state.tool_torques
+        survivors = finished.survivors
+        old_spheres = self.model.point_spheres
+        self._load_organ(finished.organ)
+        self.solver.carry_poses(old_solver)
+        state = self.state
+        order = self.model.sphere_points.ravel()
+        state.point_positions[order] = finished.point_positions
+        state.point_velocities[order] = finished.point_velocities
+        state.time = time_now
+        state.tool_forces = forces
+        state.tool_torques = torques
+        self.solver.update_frames(state)
+        self._backup = rest_state(self.model, self._rest_vertices, state.surface_normals)
+        for pin in self.pins:
+            if pin.region is not None:
+                pin.hold = region_hold(self.model, pin.region)
+            else:
+                spheres = old_spheres[pin.hold.points]
+                held = survivors[spheres[spheres >= 0]]
+                pin.hold = points_hold(
+                    self.model, np.unique(self.model.sphere_points[held[held >= 0]].ravel())
+                )
+        if any(pin.holds_surface for pin in self.pins):
+            self._hold_links()
+        self._rebuild_skin_holds()
+        self._rebuild_pins()
+        for tool in self.tools:
+            if isinstance(tool, Grasper) and tool.is_closed:
+                # The jaws hold what lies between them in the cut organ (positions carried
+                # over, so nothing jumps).
+                tool.close()
+        self._rebuild_grasps()
+        for load in self.loads:
+            if isinstance(load.region, SurfaceSpot):
+                load.points, load.matrices = self._spot_load(load.region)
+            else:
+                points = np.flatnonzero(load.region.contains(self.model.point_rest_positions))
+                masses = self.model.point_masses[points]
+                load.points = points.astype(np.int64)
+                load.matrices = (masses / masses.sum())[:, None, None] * np.eye(3)
+        self._rebuild_loads()
+        self._skin()
+
+    def _crosses_cuts(self, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+        """(M,) bool rest segments that cross a surface a scalpel swept in this organ."""
+        if self._cut_sweep is None or len(starts) == 0:
+            return np.zeros(len(starts), dtype=bool)
+        return self._cut_sweep.segments_cross(starts, ends)
+
+    def _rebind_vertices(self, organ: Organ, vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Skin binding of the rest ``vertices`` to ``organ``'s spheres that they see, neither
+        through the surface nor across a swept surface."""
+        if self._surface_query is None:
+            self._surface_query = SurfaceQuery(self._rest_vertices, self._faces)
+        cutter = self._cutter
+        return bind_skin(
+            self._rest_vertices[vertices],
+            organ.sphere_centers,
+            organ.sphere_radii,
+            self._surface_query,
+            max_spheres=organ.skin_sphere_indices.shape[1],
+            blocked=None if cutter is None else cutter.crosses,
+        )
+
+    def pieces(self) -> list[Piece]:
+        """The connected pieces of the organ (``metacut.sim.cutting.pieces.Piece``): the
+        spheres and, during a stroke, the node slots of each, its mass and rest volume (mass
+        over density), largest first."""
+        stroke = self._stroke
+        if stroke is None:
+            return body_pieces(self._free_model)
+        region = stroke.region
+        return body_pieces(self._free_model, region.node_points, region.neighbors)
+
     # -- stepping -------------------------------------------------------------------------
 
     def step(self, frames: int = 1) -> None:
@@ -620,8 +832,15 @@ class Simulation:
     def _step_once(self) -> None:
         start = time.perf_counter()
         self._backup.copy_points_from(self.state)
+        stroke = self._stroke
+        if stroke is not None:
+            stroke.frame(self)
+            self.solver.refresh()
         instruments = time.perf_counter()
         self.solver.step(self.state, self.state, self.control, self.frame_dt)
+        if stroke is not None:
+            stroke.region.follow(self.state.point_positions)
+            self.state.tool_forces[stroke.scalpel.index] = stroke.force
         problem = self._check()
         solved = time.perf_counter()
         if problem is not None:

@@ -183,6 +183,17 @@ jaw_radius = 0.01
 time = 0.0
 position = [0, 0, 0]
 """
+SCALPEL = """\
+organ = "default"
+frames = 5
+[[instruments]]
+kind = "scalpel"
+length = 0.03
+[[instruments.keyframes]]
+time = 0.0
+position = [0, 0, 0]
+"""
+
 PROBE = """\
 organ = "default"
 frames = 5
@@ -462,8 +473,8 @@ ERRORS = [
     ),
     pytest.param(
         GRASPER + 'action = "clsoe"\n',
-        "scenario FILE, line 9, instruments[0].keyframes[0].action: unknown action 'clsoe'; "
-        "did you mean 'close'?",
+        "scenario FILE, line 9, instruments[0].keyframes[0].action: unknown action 'clsoe' for a "
+        "grasper; did you mean 'close'?",
         id="unknown-action",
     ),
     pytest.param(
@@ -474,9 +485,21 @@ ERRORS = [
     ),
     pytest.param(
         PROBE + 'action = "close"\n',
-        "scenario FILE, line 10, instruments[0].keyframes[0].action: a probe has no jaws; remove "
-        "action (graspers only)",
+        "scenario FILE, line 10, instruments[0].keyframes[0].action: a probe has no jaws or "
+        "blade; remove action (graspers and scalpels only)",
         id="probe-action",
+    ),
+    pytest.param(
+        SCALPEL + 'action = "close"\n',
+        "scenario FILE, line 9, instruments[0].keyframes[0].action: unknown action 'close' for a "
+        "scalpel; use one of: press, lift",
+        id="scalpel-grasper-action",
+    ),
+    pytest.param(
+        SCALPEL.replace("length = 0.03\n", "jaw_radius = 0.01\n"),
+        "scenario FILE, line 5, instruments[0].jaw_radius: jaw_radius is a grasper key; a scalpel "
+        "takes length; remove jaw_radius",
+        id="scalpel-jaw-radius",
     ),
     pytest.param(
         GRASPER + "rotation = [[1, 0, 0], [0, 1, 0], [0, 0, -1]]\n",
@@ -1035,7 +1058,9 @@ def test_cli_run_user_errors_exit_2_without_a_traceback(
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "scenarios"
 
 
-@pytest.mark.parametrize("name", ["hanging_liver_grasp", "table_probe", "ligament_push"])
+@pytest.mark.parametrize(
+    "name", ["hanging_liver_grasp", "table_probe", "ligament_push", "cut_through"]
+)
 def test_example_scenarios_run_headless(name, tmp_path):
     """Each example, with the real Simulation and the default organ, for 5 frames."""
     scenario = load_scenario(EXAMPLES / f"{name}.toml")

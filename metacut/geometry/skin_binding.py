@@ -9,6 +9,8 @@ fold or a thin gap. Weights are normalised (partition of unity).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -23,6 +25,7 @@ def bind_skin(
     *,
     max_spheres: int = 4,
     candidates: int = 12,
+    blocked: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Skin binding of each surface vertex.
 
@@ -33,6 +36,8 @@ def bind_skin(
         query: inside queries of the organ surface.
         max_spheres: K, spheres per vertex.
         candidates: spheres considered per vertex (nearest by surface gap ``d - r``).
+        blocked: optional test of (M, 3) segment starts and ends -> (M,) bool; a sphere whose
+            centre the vertex reaches only through a blocked segment (across a cut) is not seen.
 
     Returns:
         indices (V, K) int64 and weights (V, K) float64; each row of weights sums to 1, unused
@@ -47,6 +52,9 @@ def bind_skin(
     cand = np.take_along_axis(near, pick, axis=1)
     gap = np.take_along_axis(gap, pick, axis=1)
     visible = _visible(vertices, centers, cand, gap, query)
+    if blocked is not None:
+        starts = np.repeat(vertices, cand.shape[1], axis=0)
+        visible &= ~blocked(starts, centers[cand].reshape(-1, 3)).reshape(cand.shape)
     score = np.exp(-((gap / radii[cand]) ** 2))
     score = np.where(visible, score, -1.0)
     order = np.argsort(-score, axis=1, kind="stable")[:, :max_spheres]

@@ -13,6 +13,7 @@ class ToolKind(IntEnum):
 
     GRASPER = 0
     PROBE = 1
+    SCALPEL = 2
 
 
 def _empty(shape: tuple[int, ...], dtype: type = np.float64) -> np.ndarray:

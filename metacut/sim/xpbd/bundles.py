@@ -80,44 +80,56 @@ class NodeArrays(NamedTuple):
     code as any N. ``mu``, ``lam`` and ``kv`` are 0-d arrays (read ``nodes.mu[()]``), so they
     can change in place."""
 
+    #: (P, 3) float64, m: rest positions of all points (the MLS fit is in rest space).
+    rest_positions: np.ndarray
     #: (N,) int64 material point of each node.
     node_points: np.ndarray
     #: (N,) bool: the node takes part (capacity reserved for a cut fills in over a stroke).
     node_active: np.ndarray
-    #: (N, K) int64 neighbour nodes (-1 pads).
+    #: (N, K) int64 neighbour points (-1 pads).
     neighbors: np.ndarray
     #: (N, K, 3) float64, 1/m: shape-function gradients of the neighbours.
     shape: np.ndarray
     #: (N, 3) float64, 1/m: the node's own shape-function gradient.
     self_shape: np.ndarray
+    #: (N, 3, 3) float64: the gradient at rest ``F0`` (identity unless regularised).
+    rest_gradient: np.ndarray
+    #: (N, K) float64: weights of the fit residuals (stabilisation).
+    residual_weight: np.ndarray
     #: (N,) float64, m^3.
     volumes: np.ndarray
-    #: (N,) float64 multipliers of the energy constraints.
-    lam_energy: np.ndarray
-    #: (N,) float64 multipliers of the volume constraints.
-    lam_volume: np.ndarray
+    #: (N, 8) float64 multipliers (``metacut.sim.mls.kernels.NodeMultiplier``).
+    multipliers: np.ndarray
+    #: (N, K, 3) float64 multipliers of the residual springs.
+    residual_multipliers: np.ndarray
     #: 0-d float64, Pa: shear modulus.
     mu: np.ndarray
-    #: 0-d float64, Pa: Lame's first parameter.
+    #: 0-d float64, Pa: Lame's first parameter less ``kv``.
     lam: np.ndarray
     #: 0-d float64, Pa: volume stiffness.
     kv: np.ndarray
+    #: 0-d float64, Pa: stabilisation stiffness.
+    ks: np.ndarray
 
 
 def empty_nodes() -> NodeArrays:
     """No meshfree nodes: every array with N = 0 (and K = 0), the scalars 0."""
     return NodeArrays(
+        rest_positions=np.zeros((0, 3)),
         node_points=np.zeros(0, dtype=np.int64),
         node_active=np.zeros(0, dtype=np.bool_),
         neighbors=np.zeros((0, 0), dtype=np.int64),
         shape=np.zeros((0, 0, 3)),
         self_shape=np.zeros((0, 3)),
+        rest_gradient=np.zeros((0, 3, 3)),
+        residual_weight=np.zeros((0, 0)),
         volumes=np.zeros(0),
-        lam_energy=np.zeros(0),
-        lam_volume=np.zeros(0),
+        multipliers=np.zeros((0, 8)),
+        residual_multipliers=np.zeros((0, 0, 3)),
         mu=np.zeros(()),
         lam=np.zeros(()),
         kv=np.zeros(()),
+        ks=np.zeros(()),
     )
 
 

@@ -23,6 +23,7 @@ import numpy as np
 from numba import njit, prange
 
 from metacut.model.body import SOLVER_PARTS
+from metacut.sim.mls.kernels import solve_nodes
 from metacut.sim.parallel import prange_only
 from metacut.sim.xpbd.constraints import (
     closest_on_segment,
@@ -340,7 +341,10 @@ def _laplacian_frame(x, masses, centre_points, neighbor_offsets, neighbor_indice
     frames[slot, 0] = -sx * inv_n
     frames[slot, 1] = -sy * inv_n
     frames[slot, 2] = -sz * inv_n
-    cx, cy, cz = mx / total, my / total, mz / total
+    if total > 0.0:
+        cx, cy, cz = mx / total, my / total, mz / total
+    else:
+        cx, cy, cz = 0.0, 0.0, 0.0
     frames[slot, 3] = ox + cx
     frames[slot, 4] = oy + cy
     frames[slot, 5] = oz + cz
@@ -767,7 +771,8 @@ def damp_deformation(body, state, control, work, factor):
     shell_count = shell_sums.shape[0]
     shell_sums[:, :] = 0.0
     for p in range(x.shape[0]):
-        if w[p] == 0.0:
+        # A held point: no inverse mass, yet mass (points without mass are empty slots).
+        if w[p] == 0.0 and masses[p] > 0.0:
             shell_sums[point_shells[p], 19] = 1.0
     for k in range(pin_points.shape[0]):
         shell_sums[point_shells[pin_points[k]], 20] = 1.0
@@ -776,12 +781,16 @@ def damp_deformation(body, state, control, work, factor):
         if shell_sums[s, 19] > 0.0 and w[p] != 0.0:
             continue
         m = masses[p]
+        if m == 0.0:
+            continue
         shell_sums[s, 0] += m
         for a in range(3):
             shell_sums[s, 1 + a] += m * x[p, a]
             shell_sums[s, 4 + a] += m * v[p, a]
     for s in range(shell_count):
         total = shell_sums[s, 0]
+        if total == 0.0:
+            continue
         for a in range(6):
             shell_sums[s, 1 + a] /= total
     for p in range(x.shape[0]):
@@ -863,8 +872,8 @@ def advance_frame(body, nodes, state, control, work, settings):
 
     Tools and moving pins travel linearly from their start to their end pose over the frame.
     ``state.tool_forces`` / ``state.tool_torques`` receive the mean reaction on each tool over
-    the substeps. ``nodes`` (``NodeArrays``, meshfree nodes) is passed through for node
-    constraints, to be swept serially after the sphere sweep; none are solved yet.
+    the substeps. ``nodes`` (``NodeArrays``, meshfree nodes of a cut) are swept serially after
+    the sphere sweep in every iteration (``metacut.sim.mls.kernels.solve_nodes``).
     """
     x = state.point_positions
     v = state.point_velocities
@@ -910,6 +919,7 @@ def advance_frame(body, nodes, state, control, work, settings):
         contacts = contacts or tool_kinds[t] == PROBE
     gamma = settings.link_damping * inv_h
     decay = np.exp(-damping_rate * dt)
+    has_nodes = nodes.node_points.shape[0] > 0
     link_frame_start(
         w,
         body.link_points,
@@ -952,9 +962,34 @@ def advance_frame(body, nodes, state, control, work, settings):
         work.contact_depths[:] = 0.0
         work.contact_tools[:] = NO_CONTACT
         substep_start(body, state, work, use_global)
+        if has_nodes:
+            nodes.multipliers[:, :] = 0.0
+            nodes.residual_multipliers[:, :, :] = 0.0
         for iteration in range(iterations):
             sweep(body, state, work, inv_h2, gamma, iteration == 0, iteration == 0)
-            # Meshfree node constraints (``nodes``) go here: one serial Gauss-Seidel pass.
+            if has_nodes:
+                solve_nodes(
+                    x,
+                    x_prev,
+                    w,
+                    nodes.rest_positions,
+                    nodes.node_points,
+                    nodes.node_active,
+                    nodes.neighbors,
+                    nodes.shape,
+                    nodes.self_shape,
+                    nodes.rest_gradient,
+                    nodes.residual_weight,
+                    nodes.volumes,
+                    nodes.mu[()],
+                    nodes.lam[()],
+                    nodes.kv[()],
+                    nodes.ks[()],
+                    0.0,
+                    inv_h2,
+                    nodes.multipliers,
+                    nodes.residual_multipliers,
+                )
             solve_attachments(x, w, pin_points, pin_targets, pin_compliances, work.lam_pins, inv_h2)
             solve_attachments(
                 x,

@@ -8,15 +8,22 @@ from metacut.errors import SimulationError
 from metacut.model.body import SOLVER_PARTS, BodyModel
 from metacut.model.control import Control
 from metacut.model.state import BodyState
+from metacut.sim.cutting.node_region import NodeRegion
 from metacut.sim.xpbd import kernels
 from metacut.sim.xpbd.bundles import (
     BodyArrays,
     ControlArrays,
+    NodeArrays,
     Settings,
     StateArrays,
     WorkArrays,
     empty_nodes,
 )
+
+#: Stabilisation stiffness of the meshfree nodes in shear moduli (Beissel & Belytschko 1996:
+#: without it nodal integration has zero-energy modes; 4 mu brought a lattice cantilever to
+#: 1.07x Euler-Bernoulli, docs/cutting.md).
+NODE_STABILISATION = 4.0
 
 #: Compliance of a grasp attachment, m/N (1e7 N/m: a held point lags 0.1 mm under 1 kN).
 GRASP_COMPLIANCE = 1e-7
@@ -64,7 +71,8 @@ class SolverXPBD:
             self.global_compliance = np.inf
         points = model.point_count
         spheres = model.sphere_count
-        self._inv_masses = 1.0 / model.point_masses
+        self._inv_masses = np.zeros(points)
+        np.divide(1.0, model.point_masses, out=self._inv_masses, where=model.point_masses > 0.0)
         self._rest_spans = _neighbor_spans(model, model.point_rest_positions)
         #: Pan's radius rule runs with volume preservation only.
         self.radius_rule = bool(np.isfinite(model.volume_compliances).any())
@@ -163,6 +171,42 @@ class SolverXPBD:
         if self._tool_start is None or self._tool_start.shape[0] != tools:
             self._tool_start = control.tool_positions.copy()
         self._sized = sizes
+
+    def use_nodes(self, region: NodeRegion, stabilisation: float = NODE_STABILISATION) -> None:
+        """Solve the meshfree nodes of a cut's ``region`` with the spheres (its arrays are
+        shared: the region's edits reach the kernels without a copy)."""
+        material = self.model.material
+        kv = material.shear_modulus
+        self._nodes = NodeArrays(
+            rest_positions=self.model.point_rest_positions,
+            node_points=region.node_points,
+            node_active=region.node_active,
+            neighbors=region.neighbors,
+            shape=region.shape,
+            self_shape=region.self_shape,
+            rest_gradient=region.rest_gradient,
+            residual_weight=region.residual_weight,
+            volumes=region.volumes,
+            multipliers=np.zeros((region.capacity, 8)),
+            residual_multipliers=np.zeros((region.capacity, region.neighbors.shape[1], 3)),
+            mu=np.array(material.shear_modulus),
+            lam=np.array(material.lame_lambda - kv),
+            kv=np.array(kv),
+            ks=np.array(stabilisation * material.shear_modulus),
+        )
+
+    def refresh(self) -> None:
+        """Take in a topology edit of the model's arrays (masses, cluster shapes): inverse
+        masses and the clusters' rest measures."""
+        model = self.model
+        self._inv_masses[:] = 0.0
+        np.divide(1.0, model.point_masses, out=self._inv_masses, where=model.point_masses > 0.0)
+        kernels.rest_measures(model.point_rest_positions, self._body)
+
+    def carry_poses(self, other: SolverXPBD) -> None:
+        """Start from ``other``'s last tool and pin poses (a model switch mid-motion)."""
+        self._tool_start = None if other._tool_start is None else other._tool_start.copy()
+        self._pin_start = None if other._pin_start is None else other._pin_start.copy()
 
     def reset(self) -> None:
         """Forget the previous tool and pin poses (the next step starts from the control's)."""

@@ -1,0 +1,129 @@
+"""Frame times of a scalpel cut on an organ hanging from its top.
+
+    python bench/cut.py --json                 # SOFA liver, scale 0.03, 500 spheres, s = 5 mm
+    python bench/cut.py --mesh PATH --spacing 0.004
+
+The organ hangs from its top 2 cm (the hard Box pin of bench/deform.py). A blade 2 cm deep
+cuts a 10 cm straight stroke along x over 1 s (60 frames) and lifts; then a curved stroke (a
+quarter circle in the x-z plane) crosses the first and lifts. Reports the frame time while the
+blade cuts (instruments + cutting + solver + skinning), the stroke finish (back to spheres,
+re-binding), the uncut and after-cut frame times, node counts and memory.
+
+Prints one JSON object with ``--json``; never asserts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import time
+from pathlib import Path
+
+import numpy as np
+
+DEFAULT_MESH = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "sofa"
+DEFAULT_MESH = DEFAULT_MESH / "liver-smoothUV.obj"
+
+
+def _frames(sim, count: int) -> list[float]:
+    times = []
+    for _ in range(count):
+        sim.step()
+        times.append(sum(sim.timers.values()))
+    return times
+
+
+def _stroke(sim, scalpel, path: np.ndarray, rotation: np.ndarray) -> tuple[list[float], float]:
+    """Cut along ``path`` ((F + 1, 3) blade tip per frame); returns frame ms and finish ms."""
+    scalpel.move_to(path[0], rotation)
+    sim.step()
+    scalpel.press()
+    times = []
+    for tip in path[1:]:
+        scalpel.move_to(tip, rotation)
+        sim.step()
+        times.append(sum(sim.timers.values()))
+    start = time.perf_counter()
+    scalpel.lift()
+    return times, 1e3 * (time.perf_counter() - start)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--mesh", default=str(DEFAULT_MESH))
+    parser.add_argument("--scale", type=float, default=0.03)
+    parser.add_argument("--spheres", type=int, default=500)
+    parser.add_argument("--spacing", type=float, default=0.005)
+    parser.add_argument("--depth", type=float, default=0.02)
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args(argv)
+
+    import metacut as mc
+
+    organ = mc.build_organ(args.mesh, scale=args.scale, spheres=args.spheres, seed=1, quiet=True)
+    sim = mc.Simulation(organ, node_spacing=args.spacing)
+    rest = sim.model.point_rest_positions
+    lower = rest.min(axis=0) - 1.0
+    lower[1] = rest[:, 1].max() - 0.02
+    sim.pin(region=mc.Box(lower, rest.max(axis=0) + 1.0))
+    scalpel = sim.add_scalpel(length=0.03)
+    sim.step(30)
+    uncut = _frames(sim, 60)
+    surface = sim.surface_vertices()
+    centre = 0.5 * (surface.min(axis=0) + surface.max(axis=0))
+    # Blade pointing down (tool +y = world -y) with its tip ``depth`` above the organ's
+    # underside, so it cuts the lowest ``depth`` of tissue; its edge (tool -z) faces +x.
+    edge = np.array([-1.0, 0.0, 0.0])
+    down = np.array([0.0, -1.0, 0.0])
+    rotation = np.column_stack([np.cross(down, edge), down, edge])
+
+    def path(xz: np.ndarray) -> np.ndarray:
+        near = np.linalg.norm(surface[None, :, [0, 2]] - xz[:, None, :], axis=2) < 0.01
+        bottom = np.array([surface[row, 1].min() if row.any() else centre[1] for row in near])
+        return np.column_stack([xz[:, 0], bottom + args.depth, xz[:, 1]])
+
+    t = np.linspace(0.0, 1.0, 61)
+    straight = path(np.column_stack([centre[0] - 0.05 + 0.1 * t, np.full_like(t, centre[2])]))
+    cut_first, finish_first = _stroke(sim, scalpel, straight, rotation)
+    peak = sim.stroke_peak_nodes[-1] if sim.stroke_peak_nodes else 0
+    angle = 0.5 * np.pi * t
+    radius = 0.05
+    curved = path(
+        np.column_stack(
+            [
+                centre[0] - 0.03 + radius * np.sin(angle),
+                centre[2] - 0.03 + radius * (1.0 - np.cos(angle)),
+            ]
+        )
+    )
+    cut_second, finish_second = _stroke(sim, scalpel, curved, rotation)
+    peak = max(peak, sim.stroke_peak_nodes[-1] if sim.stroke_peak_nodes else 0)
+    sim.step(30)
+    after = _frames(sim, 60)
+    cutting = np.array(cut_first + cut_second)
+    result = {
+        "mesh": Path(args.mesh).name,
+        "spheres": organ.sphere_count,
+        "node_spacing_m": args.spacing,
+        "cut_frame_ms_median": float(np.median(cutting)),
+        "cut_frame_ms_max": float(cutting.max()),
+        "stroke_finish_ms": float(max(finish_first, finish_second)),
+        "stroke_finish_ms_each": [finish_first, finish_second],
+        "peak_nodes": peak,
+        "uncut_frame_ms_median": float(np.median(uncut)),
+        "after_cut_frame_ms_median": float(np.median(after)),
+        "spheres_after": sim.model.sphere_count,
+        "pieces_after": len(sim.pieces()),
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+    }
+    if args.json:
+        print(json.dumps(result))
+    else:
+        for key, value in result.items():
+            print(f"{key:28s} {value}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,184 @@
+"""The scalpel: a straight blade that separates the tissue it passes through (docs/cutting.md).
+
+``Simulation.add_scalpel`` makes one; ``press()`` starts a stroke, ``lift()`` ends it. While a
+stroke runs, each frame maps the blade into rest coordinates, appends the ribbon it swept to the
+swept surface, turns the material around it into meshfree nodes and removes every link the
+ribbon crosses (``metacut.sim.cutting``). Lifting turns the nodes back into spheres and builds
+the cut organ, which the simulation then continues with.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from metacut.errors import SimulationError
+from metacut.model.body import BodyModel
+from metacut.sim.cutting.cutter import BLADE_SEGMENTS, Cutter
+from metacut.sim.cutting.finish import finish_stroke
+from metacut.sim.cutting.node_region import COUPLING_SLOTS, NodeRegion
+
+if TYPE_CHECKING:
+    from metacut.simulation import Scalpel, Simulation
+
+#: Default node lattice spacing, m (the benchmark's 5 mm).
+NODE_SPACING = 0.005
+
+#: Default half width of the node band around the blade, in node spacings.
+BAND_SPACINGS = 2.0
+
+#: Default cutting toughness of soft tissue, J/m^2: the work per area of new cut faces, so the
+#: blade feels ``toughness x depth`` against its motion (liver parenchyma is of this order).
+TOUGHNESS = 150.0
+
+
+def blade_polyline(position: np.ndarray, rotation: np.ndarray, length: float) -> np.ndarray:
+    """(BLADE_SEGMENTS + 1, 3) samples of the blade from its tip along the tool's +y, m."""
+    t = np.linspace(0.0, length, BLADE_SEGMENTS + 1)
+    return position[None, :] + t[:, None] * rotation[:, 1][None, :]
+
+
+def extended_model(model: BodyModel, capacity: int, spacing: float) -> BodyModel:
+    """``model`` with ``capacity`` node slots after its points and ``capacity x COUPLING_SLOTS``
+    coupling link slots after its links (in the last, serial link group); all unused."""
+    points = model.point_count
+    couplings = capacity * COUPLING_SLOTS
+    dummy = np.repeat(points + np.arange(capacity, dtype=np.int64), COUPLING_SLOTS)
+    offsets = model.link_part_offsets.copy()
+    offsets[-1] += couplings
+    return replace(
+        model,
+        point_rest_positions=np.concatenate([model.point_rest_positions, np.zeros((capacity, 3))]),
+        point_masses=np.concatenate([model.point_masses, np.zeros(capacity)]),
+        point_radii=np.concatenate([model.point_radii, np.full(capacity, 0.5 * spacing)]),
+        point_spheres=np.concatenate([model.point_spheres, np.full(capacity, -1, dtype=np.int64)]),
+        point_shells=np.concatenate([model.point_shells, np.zeros(capacity, dtype=np.int64)]),
+        link_points=np.concatenate([model.link_points, np.stack([dummy, dummy], axis=1)]),
+        link_rest_lengths=np.concatenate([model.link_rest_lengths, np.zeros(couplings)]),
+        link_compliances=np.concatenate([model.link_compliances, np.full(couplings, np.inf)]),
+        link_part_offsets=offsets,
+        cluster_shape=model.cluster_shape.copy(),
+        cluster_volumes=model.cluster_volumes.copy(),
+        volume_compliances=model.volume_compliances.copy(),
+        laplacian_compliances=model.laplacian_compliances.copy(),
+    )
+
+
+class Stroke:
+    """One running stroke: the node region and the blade's last pose (rest and world)."""
+
+    def __init__(self, sim: Simulation, scalpel: Scalpel, cutter: Cutter) -> None:
+        self.scalpel = scalpel
+        self.cutter = cutter
+        self.number = cutter.stroke
+        model = sim._free_model
+        lattice = cutter.lattice(sim.organ, model)
+        capacity = lattice.site_count
+        self.sphere_points = model.point_count
+        coupling_base = model.link_count
+        free = extended_model(model, capacity, cutter.spacing)
+        held = None
+        if sim.model is not sim._free_model:
+            held = replace(
+                free,
+                link_compliances=np.concatenate(
+                    [sim.model.link_compliances, free.link_compliances[model.link_count :]]
+                ),
+            )
+        frozen = np.zeros(model.sphere_count, dtype=bool)
+        pinned = np.concatenate([sim.control.pin_points, sim.control.grasp_points])
+        frozen[model.point_spheres[pinned]] = True
+        self.region = NodeRegion(
+            free,
+            self.sphere_points,
+            capacity,
+            lattice,
+            cutter.crosses,
+            frozen,
+            coupling_base,
+            () if held is None else (held.link_compliances,),
+        )
+        self.free_model = free
+        self.model = held if held is not None else free
+        world = scalpel.blade()
+        self.blade_world = world
+        self.blade_rest = cutter.blade_to_rest(
+            world, sim._free_model, sim.state.point_positions, sim.state.sphere_rotations, None
+        )
+        self.force = np.zeros(3)
+        self.edge_force = np.zeros((0, 3))
+        self.edge_points = np.zeros(0, dtype=np.int64)
+        self.peak_nodes = 0
+        self.frames = 0
+
+    def frame(self, sim: Simulation) -> None:
+        """This frame's cut, before the solver runs."""
+        cutter, region = self.cutter, self.region
+        state = sim.state
+        world = self.scalpel.blade()
+        rest = cutter.blade_to_rest(
+            world, self.free_model, state.point_positions, state.sphere_rotations, region
+        )
+        new = cutter.sweep.append_ribbon(self.blade_rest, rest, self.number)
+        swept = cutter.sweep.triangles[new.start : new.stop].reshape(-1, 3)
+        band = cutter.band
+        for polyline in (self.blade_rest, rest):
+            region.advance(
+                polyline,
+                band,
+                new.start,
+                swept if polyline is rest else np.zeros((0, 3)),
+                state.point_positions,
+                state.point_velocities,
+                state.sphere_rotations,
+            )
+        self.peak_nodes = max(self.peak_nodes, region.node_count)
+        depth = cutter.inside_fraction(rest) * self.scalpel.length
+        motion = world[0] - self.blade_world[0]
+        speed = float(np.linalg.norm(motion))
+        if speed > 0.0 and depth > 0.0:
+            self.force = -self.scalpel.toughness * depth * motion / speed
+        else:
+            self.force = np.zeros(3)
+        self.blade_rest = rest
+        self.blade_world = world
+        self.frames += 1
+
+
+def begin_stroke(sim: Simulation, scalpel: Scalpel) -> Stroke:
+    """Reserve the node slots and switch the simulation onto the extended model."""
+    if sim._cutter is None:
+        sim._cutter = Cutter(sim.organ, sim.node_spacing, BAND_SPACINGS * sim.node_spacing)
+    stroke = Stroke(sim, scalpel, sim._cutter)
+    sim._use_stroke_model(stroke)
+    return stroke
+
+
+def end_stroke(sim: Simulation, stroke: Stroke) -> float:
+    """Finish ``stroke``: the cut organ replaces the current one. Returns the seconds taken."""
+    start = time.perf_counter()
+    region = stroke.region
+    state = sim.state
+    crossed = np.flatnonzero(region.crossed & ~region.dead & ~region.frozen)
+    if crossed.size:
+        region.absorb(
+            crossed, state.point_positions, state.point_velocities, state.sphere_rotations
+        )
+    cutter = stroke.cutter
+    finished = finish_stroke(
+        sim.organ,
+        region,
+        state.point_positions,
+        state.point_velocities,
+        cutter.crosses,
+        cutter.sweep.triangles.copy(),
+        sim._rebind_vertices,
+    )
+    cutter.stroke += 1
+    sim._continue_with(finished)
+    if not np.isfinite(sim.state.point_positions).all():
+        raise SimulationError("the cut organ's new state is not finite")
+    return time.perf_counter() - start

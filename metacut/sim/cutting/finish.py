@@ -1,0 +1,441 @@
+"""The second tier of a cut: when a stroke ends, its nodes become spheres again and a new
+organ model is built, with no link across any swept surface (docs/cutting.md).
+
+Spheres the blade passed through are given to nodes whole first, so no sphere straddles a cut.
+Each connected group of nodes (a piece, one side of the cut) is re-sphered in rest coordinates
+(``metacut.geometry.resphere``): medial points of its boundary (the organ surface, the swept
+surface and the group's one-sided nodes), radius = distance to the nearest boundary point, gaps
+filled, every node's mass to exactly one sphere. Rest lengths, cluster shapes and Laplacian
+coordinates all come from rest positions, so the new rest state is stress-free.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from metacut.geometry import resphere
+from metacut.geometry.sphere_graph import adjacency_csr, laplacian_rest
+from metacut.model.body import POINTS_PER_SPHERE, BodyModel
+from metacut.model.organ import Organ
+from metacut.sim.cutting.node_region import NodeRegion
+
+#: Nodes whose displacement field places a new sphere's point.
+INTERPOLATION_NODES = 8
+
+#: Links per new sphere (the organ builder's cap).
+MAX_LINKS = 9
+
+#: Nearest spheres a new sphere without links looks among for one it sees.
+LONELY_CANDIDATES = 9
+
+
+@dataclass(frozen=True, eq=False)
+class Finished:
+    """A stroke's result.
+
+    Attributes:
+        organ: the cut organ (new spheres, links, skin binding, swept surface).
+        survivors: (S_old,) int64 new index of each old sphere, -1 for those re-sphered.
+        new_spheres: (M,) int64 indices of the spheres made from nodes.
+        point_positions, point_velocities: (5 S_new, 3) current positions and velocities of the
+            new spheres' points in the new sphere order (centre, then its four extent points,
+            as ``metacut.model.body`` places them at rest), m and m/s.
+    """
+
+    organ: Organ
+    survivors: np.ndarray
+    new_spheres: np.ndarray
+    point_positions: np.ndarray
+    point_velocities: np.ndarray
+
+
+def node_groups(region: NodeRegion) -> tuple[np.ndarray, np.ndarray, int]:
+    """Active node slots, their group label and the group count (connected over the visible
+    neighbour pairs)."""
+    active = np.flatnonzero(region.node_active)
+    if active.size == 0:
+        return active, np.zeros(0, dtype=np.int64), 0
+    local = np.full(region.capacity, -1, dtype=np.int64)
+    local[active] = np.arange(len(active))
+    rows = region.neighbors[active]
+    owner = np.repeat(np.arange(len(active)), rows.shape[1])
+    other = rows.ravel()
+    valid = other >= 0
+    other_slot = other[valid] - region.sphere_point_count
+    pairs_a = owner[valid]
+    pairs_b = local[other_slot]
+    keep = pairs_b >= 0
+    graph = coo_matrix(
+        (np.ones(int(keep.sum())), (pairs_a[keep], pairs_b[keep])), shape=(len(active),) * 2
+    )
+    count, labels = connected_components(graph, directed=False)
+    return active, labels.astype(np.int64), int(count)
+
+
+def finish_stroke(
+    organ: Organ,
+    region: NodeRegion,
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    crosses: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    sweep_triangles: np.ndarray,
+    rebind: Callable[[Organ, np.ndarray], tuple[np.ndarray, np.ndarray]],
+) -> Finished:
+    """The organ after the stroke whose nodes are in ``region``.
+
+    Args:
+        organ: the organ the stroke started from.
+        region: its nodes and the edits made (the crossed spheres must already be absorbed).
+        positions, velocities: (P, 3) current point positions and velocities (sphere points,
+            then node slots).
+        crosses: (starts, ends) -> bool mask of rest segments crossing any swept surface.
+        sweep_triangles: (T, 3, 3) every swept triangle so far (rest), m.
+        rebind: (new organ, vertices to rebind) -> their skin indices and weights.
+    """
+    model = region.model
+    s = region.lattice.spacing
+    rest = model.point_rest_positions
+    survivors_mask = ~region.dead
+    old_count = model.sphere_count
+    survivors = np.full(old_count, -1, dtype=np.int64)
+    survivors[survivors_mask] = np.arange(int(survivors_mask.sum()))
+    centres = [organ.sphere_centers[survivors_mask]]
+    radii = [organ.sphere_radii[survivors_mask]]
+    kept = 1.0 - region.taken / region.sphere_masses
+    masses = [organ.sphere_masses[survivors_mask] * np.maximum(kept[survivors_mask], 0.0)]
+    _give_lumps(region)
+    active, labels, count = node_groups(region)
+    surface = organ.surface
+    surface_triangles = surface.vertices[surface.faces]
+    max_radius = max(4.0 * s, float(np.median(organ.sphere_radii)))
+    donors: list[np.ndarray] = []
+    for group in range(count):
+        slots = active[labels == group]
+        node_rest = rest[region.node_points[slots]]
+        node_masses = model.point_masses[region.node_points[slots]]
+        boundary, normals = _boundary(region, slots, surface_triangles, sweep_triangles, s)
+        c, r, m, _ = resphere.nodes_to_spheres(
+            node_rest, node_masses, s, boundary, normals, max_radius=max_radius, center_spacing=1.0
+        )
+        centres.append(c)
+        radii.append(r)
+        masses.append(m)
+        donors.append(slots)
+    centres_all = np.concatenate(centres)
+    radii_all = np.concatenate(radii)
+    new_first = int(survivors_mask.sum())
+    radii_all[new_first:] = _fit_extent(centres_all[new_first:], radii_all[new_first:], crosses)
+    masses_all = np.concatenate(masses)
+    new_spheres = np.arange(int(survivors_mask.sum()), len(radii_all), dtype=np.int64)
+    links = _links(organ, region, survivors, centres_all, radii_all, new_spheres, crosses)
+    offsets, neighbors = adjacency_csr(links, len(radii_all))
+    shells = _shells(links, len(radii_all))
+    lengths = np.linalg.norm(centres_all[links[:, 0]] - centres_all[links[:, 1]], axis=1)
+    skin_indices = organ.skin_sphere_indices.copy()
+    skin_weights = organ.skin_weights.copy()
+    remapped = survivors[skin_indices]
+    lost = (remapped < 0) & (skin_weights > 0.0)
+    cut = replace(
+        organ,
+        sphere_centers=centres_all,
+        sphere_radii=radii_all,
+        sphere_masses=masses_all,
+        sphere_shells=shells,
+        link_pairs=links,
+        link_rest_lengths=lengths,
+        sphere_neighbor_offsets=offsets,
+        sphere_neighbor_indices=neighbors,
+        sphere_laplacian_rest=laplacian_rest(centres_all, offsets, neighbors),
+        skin_sphere_indices=np.where(remapped < 0, 0, remapped),
+        skin_weights=skin_weights,
+        cut_triangles=sweep_triangles,
+    )
+    vertices = np.flatnonzero(lost.any(axis=1) | _bound_across(cut, crosses))
+    if vertices.size:
+        indices, weights = rebind(cut, vertices)
+        skin_indices = cut.skin_sphere_indices.copy()
+        skin_weights = cut.skin_weights.copy()
+        width = skin_indices.shape[1]
+        skin_indices[vertices] = indices[:, :width]
+        skin_weights[vertices] = weights[:, :width]
+        cut = replace(cut, skin_sphere_indices=skin_indices, skin_weights=skin_weights)
+    point_positions, point_velocities = _new_points(
+        region, positions, velocities, survivors, centres_all, radii_all, new_spheres, donors
+    )
+    return Finished(cut, survivors, new_spheres, point_positions, point_velocities)
+
+
+def _fit_extent(
+    centres: np.ndarray,
+    radii: np.ndarray,
+    crosses: Callable[[np.ndarray, np.ndarray], np.ndarray],
+) -> np.ndarray:
+    """Radii shrunk (by 0.8 at a time, at most 0.8^6) until no extent point of a new sphere
+    lies across a cut from its centre (the points' links would cross it)."""
+    from metacut.model.body import EXTENT_DISTANCE, TETRAHEDRON
+
+    radii = radii.copy()
+    todo = np.arange(len(radii))
+    for _ in range(6):
+        if todo.size == 0:
+            break
+        ends = (
+            centres[todo, None, :]
+            + TETRAHEDRON[None] * (EXTENT_DISTANCE * radii[todo])[:, None, None]
+        )
+        starts = np.repeat(centres[todo], 4, axis=0)
+        bad = crosses(starts, ends.reshape(-1, 3)).reshape(-1, 4).any(axis=1)
+        todo = todo[bad]
+        radii[todo] *= 0.8
+    return radii
+
+
+def cut_link_mask(
+    model: BodyModel, crosses: Callable[[np.ndarray, np.ndarray], np.ndarray]
+) -> np.ndarray:
+    """(L,) bool links of a cut organ's body whose rest segment crosses a swept surface (an
+    extent-point link of two spheres on one side that passes across a curved cut)."""
+    rest = model.point_rest_positions
+    ends = model.link_points
+    return crosses(rest[ends[:, 0]], rest[ends[:, 1]])
+
+
+def _give_lumps(region: NodeRegion) -> None:
+    """Isolated lumps give their mass to the nearest active node (a stroke's end)."""
+    model = region.model
+    lumps = np.flatnonzero(region.lumps)
+    active = np.flatnonzero(region.node_active)
+    if lumps.size == 0 or active.size == 0:
+        return
+    rest = model.point_rest_positions
+    tree = cKDTree(rest[region.node_points[active]])
+    _, nearest = tree.query(rest[region.node_points[lumps]])
+    for lump, target in zip(lumps, active[np.atleast_1d(nearest)], strict=True):
+        model.point_masses[region.node_points[target]] += model.point_masses[
+            region.node_points[lump]
+        ]
+        model.point_masses[region.node_points[lump]] = 0.0
+        region.lumps[lump] = False
+
+
+def _boundary(
+    region: NodeRegion,
+    slots: np.ndarray,
+    surface_triangles: np.ndarray,
+    sweep_triangles: np.ndarray,
+    s: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Boundary samples of one node group and their inward normals."""
+    rest = region.model.point_rest_positions
+    nodes = rest[region.node_points[slots]]
+    parts = [resphere.boundary_samples_from_nodes(nodes, s)[:2]]
+    for triangles in (surface_triangles, sweep_triangles):
+        if len(triangles):
+            parts.append(
+                resphere.boundary_samples_from_triangles(
+                    triangles, nodes, s, sample_spacing=0.5 * s, max_distance=2.0 * s
+                )
+            )
+    points = np.concatenate([p[0] for p in parts])
+    normals = np.concatenate([p[1] for p in parts])
+    return points, normals
+
+
+def _links(
+    organ: Organ,
+    region: NodeRegion,
+    survivors: np.ndarray,
+    centres: np.ndarray,
+    radii: np.ndarray,
+    new_spheres: np.ndarray,
+    crosses: Callable[[np.ndarray, np.ndarray], np.ndarray],
+) -> np.ndarray:
+    """Sphere links of the cut organ: surviving old links whose point links were all kept, and
+    links of overlapping new spheres (with each other and with survivors) that cross no cut."""
+    model = region.model
+    pairs = organ.link_pairs
+    keep = (survivors[pairs[:, 0]] >= 0) & (survivors[pairs[:, 1]] >= 0)
+    ends = model.link_points[region.link_cut]
+    cut_a = model.point_spheres[ends[:, 0]]
+    cut_b = model.point_spheres[ends[:, 1]]
+    count = model.sphere_count
+    cut_keys = np.concatenate([cut_a * count + cut_b, cut_b * count + cut_a])
+    keep &= ~np.isin(pairs[:, 0] * count + pairs[:, 1], cut_keys)
+    old = survivors[pairs[keep]]
+    new = resphere.links_between(centres, radii, new_spheres, crosses)
+    new = new[np.argsort(_span(new, centres, radii), kind="stable")]
+    degree = np.bincount(old.ravel(), minlength=len(radii))
+    chosen = _greedy_capped(new, degree, MAX_LINKS)
+    links = np.concatenate(
+        [
+            old,
+            new[chosen],
+            _lonely_links(
+                links_so_far(old, new[chosen], len(radii)), centres, new_spheres, crosses
+            ),
+        ]
+    )
+    links = _join_fragments(links.astype(np.int64), centres, radii, crosses)
+    links = np.sort(links, axis=1)
+    return np.unique(links[links[:, 0] != links[:, 1]], axis=0)
+
+
+def _join_fragments(
+    links: np.ndarray,
+    centres: np.ndarray,
+    radii: np.ndarray,
+    crosses: Callable[[np.ndarray, np.ndarray], np.ndarray],
+) -> np.ndarray:
+    """``links`` plus, for each connected group of spheres, its shortest link to a sphere of
+    another group that touches it (``|c_i - c_j| < r_i + r_j``) with no cut between their
+    centres: material on one side of a cut stays one piece, while pieces a cut separated
+    have no such pair."""
+    count = len(radii)
+    for _ in range(3):
+        labels = _shells(links, count)
+        k = min(LONELY_CANDIDATES, count)
+        distance, near = cKDTree(centres).query(centres, k=k)
+        distance = np.asarray(distance).reshape(count, k)
+        near = np.asarray(near).reshape(count, k)
+        source = np.repeat(np.arange(count), k)
+        target = near.ravel()
+        gap = distance.ravel()
+        touching = (labels[source] != labels[target]) & (gap < radii[source] + radii[target])
+        source, target, gap = source[touching], target[touching], gap[touching]
+        if source.size == 0:
+            return links
+        clear = ~crosses(centres[source], centres[target])
+        source, target, gap = source[clear], target[clear], gap[clear]
+        if source.size == 0:
+            return links
+        order = np.lexsort((gap, labels[source]))
+        first = np.unique(labels[source][order], return_index=True)[1]
+        links = np.concatenate([links, np.stack([source[order][first], target[order][first]], 1)])
+    return links
+
+
+def links_so_far(old: np.ndarray, new: np.ndarray, count: int) -> np.ndarray:
+    """(S,) int64 links per sphere."""
+    return np.bincount(np.concatenate([old.ravel(), new.ravel()]), minlength=count)
+
+
+def _lonely_links(
+    degree: np.ndarray,
+    centres: np.ndarray,
+    new_spheres: np.ndarray,
+    crosses: Callable[[np.ndarray, np.ndarray], np.ndarray],
+) -> np.ndarray:
+    """A link from each new sphere left without any to its nearest sphere it sees (no cut
+    between their centres), so no sphere of a piece floats free of it."""
+    lonely = new_spheres[degree[new_spheres] == 0]
+    if lonely.size == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    k = min(LONELY_CANDIDATES, len(centres))
+    _, near = cKDTree(centres).query(centres[lonely], k=k)
+    near = np.asarray(near).reshape(len(lonely), k)[:, 1:]
+    starts = np.repeat(centres[lonely], near.shape[1], axis=0)
+    blocked = crosses(starts, centres[near.ravel()]).reshape(near.shape)
+    first = np.argmax(~blocked, axis=1)
+    found = ~blocked[np.arange(len(lonely)), first]
+    return np.stack([lonely[found], near[np.arange(len(lonely)), first][found]], axis=1)
+
+
+def _span(pairs: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """``|c_i - c_j| / (r_i + r_j)`` of each pair (deepest overlap smallest)."""
+    gap = np.linalg.norm(centres[pairs[:, 0]] - centres[pairs[:, 1]], axis=1)
+    return gap / (radii[pairs[:, 0]] + radii[pairs[:, 1]])
+
+
+def _greedy_capped(pairs: np.ndarray, degree: np.ndarray, cap: int) -> np.ndarray:
+    """(P,) bool: pairs taken in order while both ends have fewer than ``cap`` links; then
+    each sphere left without any link takes its first pair (so none is left alone)."""
+    degree = degree.copy()
+    chosen = np.zeros(len(pairs), dtype=bool)
+    for e, (a, b) in enumerate(pairs.tolist()):
+        if degree[a] < cap and degree[b] < cap:
+            chosen[e] = True
+            degree[a] += 1
+            degree[b] += 1
+    for e, (a, b) in enumerate(pairs.tolist()):
+        if not chosen[e] and (degree[a] == 0 or degree[b] == 0):
+            chosen[e] = True
+            degree[a] += 1
+            degree[b] += 1
+    return chosen
+
+
+def _shells(links: np.ndarray, count: int) -> np.ndarray:
+    graph = coo_matrix((np.ones(len(links)), (links[:, 0], links[:, 1])), shape=(count, count))
+    return connected_components(graph, directed=False)[1].astype(np.int64)
+
+
+def _bound_across(
+    organ: Organ, crosses: Callable[[np.ndarray, np.ndarray], np.ndarray]
+) -> np.ndarray:
+    """(V,) bool vertices bound to a sphere whose centre they cannot see across a cut."""
+    indices = organ.skin_sphere_indices
+    weights = organ.skin_weights
+    vertices = np.repeat(organ.surface.vertices[:, None, :], indices.shape[1], axis=1)
+    centres = organ.sphere_centers[indices]
+    used = weights > 0.0
+    blocked = np.zeros(indices.shape, dtype=bool)
+    blocked[used] = crosses(vertices[used], centres[used])
+    return blocked.any(axis=1)
+
+
+def _new_points(
+    region: NodeRegion,
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    survivors: np.ndarray,
+    centres: np.ndarray,
+    radii: np.ndarray,
+    new_spheres: np.ndarray,
+    donors: list[np.ndarray],
+) -> tuple[np.ndarray, np.ndarray]:
+    """Current positions and velocities of every point of the cut organ's body."""
+    from metacut.model.body import EXTENT_DISTANCE, TETRAHEDRON
+
+    model = region.model
+    count = len(radii)
+    rest_points = np.concatenate(
+        [
+            centres[:, None, :],
+            centres[:, None, :] + TETRAHEDRON[None] * (EXTENT_DISTANCE * radii)[:, None, None],
+        ],
+        axis=1,
+    )
+    new_x = np.empty((count, POINTS_PER_SPHERE, 3))
+    new_v = np.empty((count, POINTS_PER_SPHERE, 3))
+    old = np.flatnonzero(survivors >= 0)
+    new_x[survivors[old]] = positions[model.sphere_points[old]]
+    new_v[survivors[old]] = velocities[model.sphere_points[old]]
+    if new_spheres.size:
+        slots = np.concatenate(donors)
+        points = region.node_points[slots]
+        gradients = region.deformation_gradients(positions, slots)
+        rest = model.point_rest_positions[points]
+        tree = cKDTree(rest)
+        targets = rest_points[new_spheres].reshape(-1, 3)
+        k = min(INTERPOLATION_NODES, len(slots))
+        distance, nearest = tree.query(targets, k=k)
+        distance = np.asarray(distance).reshape(len(targets), k)
+        nearest = np.asarray(nearest).reshape(len(targets), k)
+        h = np.maximum(distance[:, -1:] * 1.5, 1e-9)
+        weight = np.maximum(h**2 - distance**2, 0.0) ** 3
+        weight /= weight.sum(axis=1, keepdims=True)
+        offsets = targets[:, None, :] - rest[nearest]
+        moved = positions[points][nearest] + np.einsum("tkij,tkj->tki", gradients[nearest], offsets)
+        new_x[new_spheres] = np.einsum("tk,tki->ti", weight, moved).reshape(
+            -1, POINTS_PER_SPHERE, 3
+        )
+        new_v[new_spheres] = np.einsum("tk,tki->ti", weight, velocities[points][nearest]).reshape(
+            -1, POINTS_PER_SPHERE, 3
+        )
+    return new_x.reshape(-1, 3), new_v.reshape(-1, 3)

@@ -1,0 +1,596 @@
+"""The first tier of a cut: during a stroke, spheres near the blade give their material to
+meshfree nodes and links the blade passes through are removed, all as local edits of arrays
+reserved when the stroke starts (docs/cutting.md).
+
+Node slots follow the sphere points in the body's point arrays (point ``P_s + n`` is slot n), so
+nodes, spheres and the links between them are solved in one XPBD sweep. Per frame:
+
+1. lattice sites within the band around the blade become nodes; their mass is taken from the
+   sphere whose power cell holds them (mass is moved, never created); a sphere left with less
+   than ``KEEP_MIN`` of its mass, or a small one, gives all of it and dies (its points then
+   follow the nodes, for the skin);
+2. every link, node neighbour pair and node-sphere coupling whose rest segment crosses the
+   triangles swept this frame is removed (the visibility criterion);
+3. the MLS moment matrices of every node that gained or lost a neighbour are rebuilt; a node
+   left with fewer than ``MIN_NEIGHBORS`` neighbours, or an ill-conditioned moment matrix, is
+   merged into its nearest visible neighbour (its mass moves there).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from metacut.model.body import LINK_STIFFNESS_CALIBRATION, POINTS_PER_SPHERE, BodyModel
+from metacut.sim.cutting.site_lattice import NEIGHBOR_OFFSETS, SiteLattice
+from metacut.sim.mls import kernels as mls
+
+#: A sphere keeping less than this fraction of its mass gives the rest to its nodes.
+KEEP_MIN = 0.3
+
+#: Nodes need this many visible neighbours (a 3-D moment matrix needs 4 non-coplanar).
+MIN_NEIGHBORS = 4
+
+#: Largest moment-matrix condition number a node may keep.
+MAX_CONDITION = 1e6
+
+#: Neighbour slots per node (the 26 of the lattice block).
+NEIGHBOR_SLOTS = 26
+
+#: Coupling slots per node: the five points of up to two spheres.
+COUPLING_SLOTS = 2 * POINTS_PER_SPHERE
+
+#: Follower slots: nodes a dead sphere's point follows.
+FOLLOWER_SLOTS = 8
+
+#: A segment-crossing test: (starts (M, 3), ends (M, 3), first triangle) -> (M,) bool.
+Crossing = Callable[[np.ndarray, np.ndarray, int], np.ndarray]
+
+
+class NodeRegion:
+    """The nodes of one stroke and the edits it has made to the body.
+
+    Args:
+        model: the body (its point arrays hold ``capacity`` node slots after the sphere points;
+            its masses, link compliances, clusters and constraint compliances are edited in
+            place).
+        sphere_points: P_s, the number of sphere points.
+        capacity: node slots.
+        lattice: the organ's site lattice with owners for ``model``'s spheres.
+        crosses: the swept surface's crossing test.
+        frozen: (S,) bool spheres that never give material (held by pins or graspers).
+        coupling_base: index of the first of the ``capacity * COUPLING_SLOTS`` link slots
+            reserved for node-sphere couplings (node n's are ``coupling_base + n K_c + k``).
+        linked_compliances: further arrays of link compliances to edit like the model's (the
+            solver's held copy).
+    """
+
+    def __init__(
+        self,
+        model: BodyModel,
+        sphere_points: int,
+        capacity: int,
+        lattice: SiteLattice,
+        crosses: Crossing,
+        frozen: np.ndarray,
+        coupling_base: int,
+        linked_compliances: tuple[np.ndarray, ...] = (),
+    ) -> None:
+        self.model = model
+        self.sphere_point_count = sphere_points
+        self.capacity = capacity
+        self.lattice = lattice
+        self.crosses = crosses
+        self.frozen = frozen
+        self.coupling_base = coupling_base
+        self.link_arrays = (model.link_compliances, *linked_compliances)
+        s = lattice.spacing
+        self.support = 2.0 * s
+        material = model.material
+        self.mu = material.shear_modulus
+        self.lam = material.lame_lambda
+        spheres = model.sphere_count
+        self.sphere_masses = model.point_masses[model.sphere_points].sum(axis=1)
+        self.taken = np.zeros(spheres)
+        self.dead = np.zeros(spheres, dtype=bool)
+        self.crossed = np.zeros(spheres, dtype=bool)
+        self.base_link_compliances = tuple(a.copy() for a in self.link_arrays)
+        self.link_cut = np.zeros(model.link_count, dtype=bool)
+        self.base_volume_compliances = model.volume_compliances.copy()
+        self.base_laplacian_compliances = model.laplacian_compliances.copy()
+        self.base_cluster_shape = model.cluster_shape.copy()
+        self.node_points = sphere_points + np.arange(capacity, dtype=np.int64)
+        self.node_active = np.zeros(capacity, dtype=bool)
+        self.node_sites = np.full(capacity, -1, dtype=np.int64)
+        self.site_nodes = np.full(lattice.site_count, -1, dtype=np.int64)
+        self.node_owner = np.full(capacity, -1, dtype=np.int64)
+        self.neighbors = np.full((capacity, NEIGHBOR_SLOTS), -1, dtype=np.int64)
+        self.shape = np.zeros((capacity, NEIGHBOR_SLOTS, 3))
+        self.self_shape = np.zeros((capacity, 3))
+        self.rest_gradient = np.zeros((capacity, 3, 3))
+        self.residual_weight = np.zeros((capacity, NEIGHBOR_SLOTS))
+        self.condition = np.ones(capacity)
+        self.supports = np.full(capacity, self.support)
+        self.volumes = np.zeros(capacity)
+        self.follower_points = np.zeros(0, dtype=np.int64)
+        self.follower_nodes = np.zeros((0, FOLLOWER_SLOTS), dtype=np.int64)
+        rest = model.point_rest_positions
+        ends = model.link_points[:coupling_base]
+        self.link_midpoints = cKDTree(0.5 * (rest[ends[:, 0]] + rest[ends[:, 1]]))
+        self.link_reach = 0.5 * float(
+            np.linalg.norm(rest[ends[:, 0]] - rest[ends[:, 1]], axis=1).max(initial=0.0)
+        )
+        self._gradients: np.ndarray | None = None
+        #: (N,) bool nodes that lost a neighbour to the cut (the crack front's).
+        self.lost_neighbors = np.zeros(capacity, dtype=bool)
+        self.lumps = np.zeros(capacity, dtype=bool)
+        self.cluster_excluded = np.zeros(len(model.cluster_points), dtype=bool)
+        self.used = 0
+        self.merged = 0
+        self.changed_links = False
+
+    # ----------------------------------------------------------------------------- queries
+    @property
+    def node_count(self) -> int:
+        return int(self.node_active.sum())
+
+    def full(self, wanted: int) -> bool:
+        return self.used + wanted > self.capacity
+
+    # ----------------------------------------------------------------------------- per frame
+    def advance(
+        self,
+        band_polyline: np.ndarray,
+        band: float,
+        first_triangle: int,
+        swept_starts: np.ndarray,
+        positions: np.ndarray,
+        velocities: np.ndarray,
+        rotations: np.ndarray,
+    ) -> np.ndarray:
+        """One frame's edits: nodes in the band around ``band_polyline`` (rest, (B, 3) m,
+        ``band`` m), then separation across the triangles from ``first_triangle`` on, whose
+        rest vertices are ``swept_starts`` ((T, 3), to find what may cross them).
+
+        ``positions`` / ``velocities`` ((P, 3)) receive the new nodes; ``rotations`` (S, 3, 3)
+        are the spheres' current frames. Returns the (P,) inverse-mass changes as the new
+        masses ``model.point_masses`` (edited in place) imply; the caller refreshes the solver.
+        """
+        sites = self.lattice.sites_near(band_polyline, band)
+        sites = sites[self.site_nodes[sites] < 0]
+        sites = sites[~self.frozen[self.lattice.owners[sites]]]
+        changed = self._add_nodes(sites, positions, velocities, rotations)
+        cut = np.zeros(self.capacity, dtype=bool)
+        if len(swept_starts):
+            cut = self._separate(first_triangle, swept_starts)
+        self._rebuild_shapes(changed | cut, cut)
+        return changed
+
+    def absorb(
+        self,
+        spheres: np.ndarray,
+        positions: np.ndarray,
+        velocities: np.ndarray,
+        rotations: np.ndarray,
+    ) -> None:
+        """Give all the material of ``spheres`` to nodes (the spheres a cut passed through, at
+        the stroke's end, so that no sphere straddles the cut)."""
+        sites = np.flatnonzero(np.isin(self.lattice.owners, spheres) & (self.site_nodes < 0))
+        changed = self._add_nodes(sites, positions, velocities, rotations, spheres)
+        self._rebuild_shapes(changed, np.zeros(self.capacity, dtype=bool))
+
+    def follow(self, positions: np.ndarray) -> None:
+        """Place the points of dead spheres by the nodes' displacement field (MLS
+        interpolation, exact for affine motion), so the skin bound to them follows."""
+        if self.follower_points.size == 0:
+            return
+        if self._gradients is None:
+            self._gradients = np.zeros((self.capacity, 3, 3))
+        mls.deformation_gradients(
+            positions,
+            self.node_points,
+            self.node_active,
+            self.neighbors,
+            self.shape,
+            self._gradients,
+        )
+        out = positions[self.follower_points]
+        mls.interpolate(
+            positions,
+            self.model.point_rest_positions,
+            self.node_points,
+            self.node_active,
+            self.supports,
+            self._gradients,
+            self.rest_gradient,
+            np.ascontiguousarray(self.model.point_rest_positions[self.follower_points]),
+            self.follower_nodes,
+            out,
+        )
+        positions[self.follower_points] = out
+
+    def deformation_gradients(self, positions: np.ndarray, slots: np.ndarray) -> np.ndarray:
+        """(len(slots), 3, 3) MLS deformation gradients of the given node slots."""
+        gradients = np.zeros((self.capacity, 3, 3))
+        mls.deformation_gradients(
+            positions, self.node_points, self.node_active, self.neighbors, self.shape, gradients
+        )
+        return gradients[slots]
+
+    def _add_nodes(
+        self,
+        sites: np.ndarray,
+        positions: np.ndarray,
+        velocities: np.ndarray,
+        rotations: np.ndarray,
+        forced: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Turn ``sites`` into nodes (and whole spheres, when they fall below KEEP_MIN or are
+        ``forced``)."""
+        lattice = self.lattice
+        model = self.model
+        changed = np.zeros(self.capacity, dtype=bool)
+        if sites.size == 0:
+            return changed
+        owners = lattice.owners[sites]
+        taken = np.bincount(owners, weights=lattice.site_masses[sites], minlength=len(self.dead))
+        after = self.taken + taken
+        radii = model.sphere_rest_radii
+        touched = np.flatnonzero(taken > 0.0)
+        dying = touched[
+            (after[touched] > (1.0 - KEEP_MIN) * self.sphere_masses[touched])
+            | (radii[touched] <= 2.0 * lattice.spacing)
+        ]
+        if forced is not None:
+            dying = np.union1d(dying, forced[self.lattice.owner_counts[forced] > 0])
+        dying = dying[~self.dead[dying]]
+        if dying.size:
+            rest = np.flatnonzero(np.isin(lattice.owners, dying) & (self.site_nodes < 0))
+            sites = np.union1d(sites, rest)
+        if self.full(len(sites)):
+            raise OverflowError(len(sites))
+        slots = np.arange(self.used, self.used + len(sites))
+        self.used += len(sites)
+        owners = lattice.owners[sites]
+        masses = lattice.site_masses[sites].copy()
+        self.site_nodes[sites] = slots
+        self.node_sites[slots] = sites
+        self.node_owner[slots] = owners
+        self.node_active[slots] = True
+        points = self.node_points[slots]
+        rest = lattice.positions[sites]
+        centres = model.sphere_points[owners, 0]
+        rest_centres = model.point_rest_positions[centres]
+        offset = np.einsum("nij,nj->ni", rotations[owners], rest - rest_centres)
+        positions[points] = positions[centres] + offset
+        velocities[points] = velocities[centres]
+        model.point_rest_positions[points] = rest
+        model.point_radii[points] = 0.5 * lattice.spacing
+        self.taken += np.bincount(owners, weights=masses, minlength=len(self.dead))
+        model.point_masses[points] = masses
+        for sphere in dying:
+            # Its nodes (new and earlier) take what is left of its mass, in proportion.
+            mine = self.node_points[(self.node_owner == sphere) & (self.node_sites >= 0)]
+            left = self.sphere_masses[sphere] - self.taken[sphere]
+            share = model.point_masses[mine]
+            if share.sum() > 0.0:
+                model.point_masses[mine] += left * share / share.sum()
+            self.taken[sphere] = self.sphere_masses[sphere]
+            self.dead[sphere] = True
+        self.volumes[: self.used] = (
+            model.point_masses[self.node_points[: self.used]] / model.density
+        )
+        self._update_sphere_masses(np.unique(np.concatenate([owners, dying])))
+        if dying.size:
+            self._kill(dying)
+        changed[slots] = True
+        rows = self._rebuild_rows(slots)
+        touched = rows[rows >= 0] - self.sphere_point_count
+        self._rebuild_rows(np.setdiff1d(touched, slots))
+        changed[touched] = True
+        self._couple(slots)
+        return changed
+
+    def _update_sphere_masses(self, spheres: np.ndarray) -> None:
+        """Point masses, link and volume compliances of spheres that gave material."""
+        model = self.model
+        kept = np.where(
+            self.dead[spheres], 0.0, 1.0 - self.taken[spheres] / self.sphere_masses[spheres]
+        )
+        kept = np.maximum(kept, 0.0)
+        model.point_masses[model.sphere_points[spheres]] = (
+            (self.sphere_masses[spheres] * kept) / POINTS_PER_SPHERE
+        )[:, None]
+        model.cluster_volumes[spheres] = self.sphere_masses[spheres] * kept / model.density
+        with np.errstate(divide="ignore"):
+            model.volume_compliances[spheres] = np.where(
+                kept > 0.0, self.base_volume_compliances[spheres] / kept, np.inf
+            )
+        point_kept = np.ones(model.point_count)
+        all_kept = np.where(self.dead, 0.0, 1.0 - self.taken / self.sphere_masses)
+        sphere_of = model.point_spheres
+        on_sphere = sphere_of >= 0
+        point_kept[on_sphere] = all_kept[sphere_of[on_sphere]]
+        ends = model.link_points
+        scale = np.minimum(point_kept[ends[:, 0]], point_kept[ends[:, 1]])
+        touched = np.isin(sphere_of[ends[:, 0]], spheres) | np.isin(sphere_of[ends[:, 1]], spheres)
+        for array, base in zip(self.link_arrays, self.base_link_compliances, strict=True):
+            with np.errstate(divide="ignore"):
+                value = np.where(scale[touched] > 0.0, base[touched] / scale[touched], np.inf)
+            array[touched] = np.where(self.link_cut[touched], np.inf, value)
+
+    def _kill(self, spheres: np.ndarray) -> None:
+        """Spheres that gave all their material: their points follow the nodes."""
+        model = self.model
+        model.laplacian_compliances[spheres] = np.inf
+        model.volume_compliances[spheres] = np.inf
+        self._exclude_from_clusters()
+        points = model.sphere_points[spheres].ravel()
+        self.follower_points = np.concatenate([self.follower_points, points])
+        nodes = np.full((len(points), FOLLOWER_SLOTS), -1, dtype=np.int64)
+        active = np.flatnonzero(self.node_active)
+        rest = model.point_rest_positions
+        if active.size:
+            k = min(FOLLOWER_SLOTS, active.size)
+            _, nearest = cKDTree(rest[self.node_points[active]]).query(rest[points], k=k)
+            nodes[:, :k] = active[np.asarray(nearest).reshape(len(points), k)]
+        self.follower_nodes = np.concatenate([self.follower_nodes, nodes])
+
+    def _exclude_from_clusters(self) -> None:
+        """Recompute the cluster shapes of spheres next to dead or cut-off members, with those
+        members at zero weight (their rest determinant stays 1)."""
+        model = self.model
+        offsets = model.cluster_offsets
+        members = model.cluster_points
+        sphere_of = model.point_spheres[members]
+        owner = np.repeat(np.arange(model.sphere_count), np.diff(offsets))
+        excluded = self.dead[sphere_of] & (sphere_of != owner)
+        excluded |= self._cut_pairs(owner, sphere_of)
+        affected = np.unique(owner[excluded != self.cluster_excluded])
+        self.cluster_excluded = excluded
+        rest = model.point_rest_positions
+        masses = model.point_masses
+        for sphere in affected:
+            lo, hi = offsets[sphere], offsets[sphere + 1]
+            weight = np.where(excluded[lo:hi], 0.0, masses[members[lo:hi]])
+            if self.dead[sphere] or weight.sum() <= 0.0:
+                continue
+            x = rest[members[lo:hi]]
+            mean = (weight[:, None] * x).sum(axis=0) / weight.sum()
+            offset = x - mean
+            moment = np.einsum("p,pi,pj->ij", weight, offset, offset)
+            if np.linalg.cond(moment) > MAX_CONDITION:
+                model.volume_compliances[sphere] = np.inf
+                continue
+            model.cluster_shape[lo:hi] = weight[:, None] * np.linalg.solve(moment, offset.T).T
+            model.laplacian_compliances[sphere] = np.inf
+
+    def _cut_pairs(self, owner: np.ndarray, other: np.ndarray) -> np.ndarray:
+        """(C,) bool cluster members whose sphere pair with the cluster's owner has a cut link."""
+        model = self.model
+        if not self.link_cut.any():
+            return np.zeros(len(owner), dtype=bool)
+        ends = model.link_points[self.link_cut]
+        a = model.point_spheres[ends[:, 0]]
+        b = model.point_spheres[ends[:, 1]]
+        count = model.sphere_count
+        keys = np.unique(np.concatenate([a * count + b, b * count + a]))
+        return np.isin(owner * count + other, keys) & (owner != other)
+
+    def _rebuild_rows(self, slots: np.ndarray) -> np.ndarray:
+        """Neighbour rows of ``slots`` from scratch: the active nodes on adjacent lattice sites
+        that the node sees (no swept triangle crosses the rest segment). The relation is
+        symmetric, so rebuilding a node and the nodes around it keeps both sides equal."""
+        lattice = self.lattice
+        slots = np.asarray(slots, dtype=np.int64)
+        if slots.size == 0:
+            return np.zeros((0, NEIGHBOR_SLOTS), dtype=np.int64)
+        keys = lattice.keys[self.node_sites[slots]][:, None, :] + NEIGHBOR_OFFSETS[None]
+        shape = np.array(lattice.grid.shape)
+        inside = np.all((keys >= 0) & (keys < shape), axis=2)
+        keys = np.where(inside[..., None], keys, 0)
+        sites = np.where(inside, lattice.grid[keys[..., 0], keys[..., 1], keys[..., 2]], -1)
+        others = np.where(sites >= 0, self.site_nodes[np.maximum(sites, 0)], -1)
+        valid = others >= 0
+        valid[valid] = self.node_active[others[valid]]
+        rest = self.model.point_rest_positions
+        starts = np.broadcast_to(rest[self.node_points[slots]][:, None, :], (*others.shape, 3))
+        pairs = np.flatnonzero(valid)
+        if pairs.size:
+            blocked = self.crosses(
+                starts.reshape(-1, 3)[pairs], rest[self.node_points[others.ravel()[pairs]]], 0
+            )
+            flat = valid.ravel()
+            flat[pairs[blocked]] = False
+            valid = flat.reshape(valid.shape)
+        points = np.where(valid, self.node_points[np.maximum(others, 0)], -1)
+        order = np.argsort(~valid, axis=1, kind="stable")
+        rows = np.take_along_axis(points, order, axis=1)
+        self.neighbors[slots] = rows
+        return rows
+
+    def _coupling_slots(self, slot: int) -> slice:
+        start = self.coupling_base + slot * COUPLING_SLOTS
+        return slice(start, start + COUPLING_SLOTS)
+
+    def _couple(self, slots: np.ndarray) -> None:
+        """Links from new nodes to the five points of up to two living spheres covering them
+        (stiffness by the network's own rule, ``c 15 mu V / l^2`` with the node's volume shared
+        among its couplings), written into the node's reserved link slots."""
+        model = self.model
+        rest = model.point_rest_positions
+        x = rest[self.node_points[slots]]
+        centres = rest[model.sphere_points[:, 0]]
+        radii = model.sphere_rest_radii
+        offset = x[:, None, :] - centres[None]
+        power = np.einsum("nsi,nsi->ns", offset, offset) - radii[None] ** 2
+        power[:, self.dead] = np.inf
+        nearest = np.argsort(power, axis=1, kind="stable")[:, :2]
+        covering = np.take_along_axis(power, nearest, axis=1) < 0.0
+        points = model.sphere_points[nearest]
+        valid = np.repeat(covering[:, :, None], 5, axis=2).reshape(len(slots), -1)
+        points = points.reshape(len(slots), -1)
+        ends = rest[points]
+        lengths = np.linalg.norm(ends - x[:, None, :], axis=2)
+        valid &= lengths > 1e-9
+        pairs = np.flatnonzero(valid)
+        if pairs.size:
+            starts = np.repeat(x, points.shape[1], axis=0)[pairs]
+            blocked = self.crosses(starts, ends.reshape(-1, 3)[pairs], 0)
+            flat = valid.ravel()
+            flat[pairs[blocked]] = False
+            valid = flat.reshape(valid.shape)
+        count = valid.sum(axis=1)
+        share = self.volumes[slots] / np.maximum(count, 1)
+        with np.errstate(divide="ignore"):
+            stiffness = LINK_STIFFNESS_CALIBRATION * 15.0 * self.mu * share[:, None] / lengths**2
+        links = self.coupling_base + slots[:, None] * COUPLING_SLOTS + np.arange(COUPLING_SLOTS)
+        model.link_points[links, 0] = self.node_points[slots][:, None]
+        model.link_points[links, 1] = np.where(valid, points, self.node_points[slots][:, None])
+        model.link_rest_lengths[links] = np.where(valid, lengths, 0.0)
+        compliance = np.where(valid, 1.0 / np.where(valid, stiffness, 1.0), np.inf)
+        for array, base in zip(self.link_arrays, self.base_link_compliances, strict=True):
+            base[links] = compliance
+            array[links] = compliance
+
+    def _separate(self, first_triangle: int, swept: np.ndarray) -> np.ndarray:
+        """Remove every link, neighbour pair and coupling crossing the new triangles."""
+        model = self.model
+        rest = model.point_rest_positions
+        changed = np.zeros(self.capacity, dtype=bool)
+        lower = swept.min(axis=0)
+        upper = swept.max(axis=0)
+
+        def near(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+            return np.all((np.minimum(a, b) <= upper) & (np.maximum(a, b) >= lower), axis=1)
+
+        ends = model.link_points
+        centre = 0.5 * (lower + upper)
+        reach = 0.5 * float(np.linalg.norm(upper - lower)) + self.link_reach
+        sphere_links = np.asarray(
+            self.link_midpoints.query_ball_point(centre, reach), dtype=np.int64
+        )
+        slots = np.flatnonzero(self.node_active | self.lumps)
+        couplings = (
+            self.coupling_base
+            + slots[:, None] * COUPLING_SLOTS
+            + np.arange(COUPLING_SLOTS)[None, :]
+        ).ravel()
+        candidates = np.concatenate([sphere_links, couplings])
+        candidates = candidates[
+            ~self.link_cut[candidates] & np.isfinite(self.link_arrays[0][candidates])
+        ]
+        candidates = candidates[near(rest[ends[candidates, 0]], rest[ends[candidates, 1]])]
+        if candidates.size:
+            cut = candidates[
+                self.crosses(rest[ends[candidates, 0]], rest[ends[candidates, 1]], first_triangle)
+            ]
+            if cut.size:
+                self.link_cut[cut] = True
+                for array in self.link_arrays:
+                    array[cut] = np.inf
+                a = model.point_spheres[ends[cut, 0]]
+                b = model.point_spheres[ends[cut, 1]]
+                # A cut inside a sphere's own points: the blade went through its ball.
+                inner = a[(a == b) & (a >= 0)]
+                self.crossed[inner] = True
+                model.volume_compliances[inner] = np.inf
+                model.laplacian_compliances[inner] = np.inf
+                self._exclude_from_clusters()
+                self.changed_links = True
+        active = np.flatnonzero(self.node_active)
+        if active.size:
+            rows = self.neighbors[active]
+            owner = np.repeat(self.node_points[active], NEIGHBOR_SLOTS)
+            other = rows.ravel()
+            valid = other >= 0
+            owner, other = owner[valid], other[valid]
+            slot_of = np.repeat(active, NEIGHBOR_SLOTS)[valid]
+            maybe = near(rest[owner], rest[other])
+            if maybe.any():
+                hit = np.zeros(len(owner), dtype=bool)
+                hit[maybe] = self.crosses(rest[owner[maybe]], rest[other[maybe]], first_triangle)
+                if hit.any():
+                    lost = np.unique(slot_of[hit])
+                    self.lost_neighbors[lost] = True
+                    self._rebuild_rows(lost)
+                    changed[lost] = True
+                    self.changed_links = True
+        return changed
+
+    def _rebuild_shapes(self, changed: np.ndarray, cut: np.ndarray) -> None:
+        """MLS shape functions of the changed nodes. A node that lost neighbours to the cut
+        and is left with fewer than MIN_NEIGHBORS, or an ill-conditioned moment matrix, is
+        merged into its nearest visible neighbour (which may cascade, a few rounds at most).
+        Nodes at the band's edge are weak only because their neighbours are still spheres:
+        they keep the regularised moment matrix, and their couplings carry them."""
+        weak_allowed = cut.copy()
+        for _ in range(4):
+            update = np.flatnonzero(changed & self.node_active)
+            if update.size == 0:
+                return
+            for slot in update:
+                row = self.neighbors[slot]
+                valid = row[row >= 0]
+                row[:] = -1
+                row[: len(valid)] = valid
+            mls.rest_shape(
+                self.model.point_rest_positions,
+                self.node_points,
+                self.node_active,
+                self.neighbors,
+                self.supports,
+                self.shape,
+                self.self_shape,
+                self.rest_gradient,
+                self.residual_weight,
+                self.condition,
+                update.astype(np.int64),
+            )
+            counts = (self.neighbors[update] >= 0).sum(axis=1)
+            weak = update[
+                weak_allowed[update]
+                & ((counts < MIN_NEIGHBORS) | (self.condition[update] > MAX_CONDITION))
+            ]
+            if weak.size == 0:
+                return
+            changed = np.zeros(self.capacity, dtype=bool)
+            for slot in weak:
+                changed |= self._merge(int(slot))
+            weak_allowed |= changed
+
+    def _merge(self, slot: int) -> np.ndarray:
+        """Give node ``slot``'s mass to its nearest visible neighbour node and drop it."""
+        model = self.model
+        changed = np.zeros(self.capacity, dtype=bool)
+        point = self.node_points[slot]
+        row = self.neighbors[slot]
+        others = row[row >= 0] - self.sphere_point_count
+        if others.size:
+            rest = model.point_rest_positions
+            nearest = others[
+                np.argmin(
+                    np.linalg.norm(rest[others + self.sphere_point_count] - rest[point], axis=1)
+                )
+            ]
+            model.point_masses[self.node_points[nearest]] += model.point_masses[point]
+            self.volumes[nearest] += self.volumes[slot]
+            model.point_masses[point] = 0.0
+            self.volumes[slot] = 0.0
+        else:
+            # An isolated lump keeps its mass as a particle without elasticity (its couplings
+            # stay); the stroke's end gives it to the nearest node.
+            self.lumps[slot] = True
+        self.node_active[slot] = False
+        if not self.lumps[slot]:
+            for array in self.link_arrays:
+                array[self._coupling_slots(slot)] = np.inf
+        for other in others:
+            orow = self.neighbors[other]
+            orow[orow == point] = -1
+            changed[other] = True
+        row[:] = -1
+        self.merged += 1
+        return changed

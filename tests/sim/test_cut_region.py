@@ -1,0 +1,71 @@
+"""The first tier of a cut (``metacut.sim.cutting.node_region``): nodes in a band around the
+blade, mass moved exactly, every link the swept surface crosses removed."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import metacut as mc
+from metacut.scalpel import Stroke
+from metacut.sim.cutting.cutter import Cutter
+from metacut.sim.cutting.pieces import body_pieces
+
+
+@pytest.fixture(scope="module")
+def organ() -> mc.Organ:
+    return mc.default_organ(spheres=150)
+
+
+def _stroke(organ: mc.Organ, depth: float, frames: int = 30) -> tuple[Stroke, np.ndarray, float]:
+    """A straight stroke along +x across the organ at z = mid + 3 mm: a blade from ``depth``
+    below the organ's top upward (through-cut when ``depth`` exceeds its height)."""
+    sim = mc.Simulation(organ)
+    rest = sim.model.point_rest_positions
+    lower, upper = rest.min(axis=0), rest.max(axis=0)
+    z = 0.5 * (lower[2] + upper[2]) + 0.003
+    scalpel = sim.add_scalpel(length=depth + 0.05)
+    start = np.array([lower[0] - 0.01, upper[1] - depth, z])
+    scalpel.move_to(start)
+    stroke = Stroke(sim, scalpel, Cutter(organ, 0.005, 0.01))
+    extra = stroke.region.capacity
+    state = sim.state
+    state.point_positions = np.concatenate([state.point_positions, np.zeros((extra, 3))])
+    state.point_velocities = np.concatenate([state.point_velocities, np.zeros((extra, 3))])
+    travel = upper[0] - lower[0] + 0.02
+    for frame in range(frames):
+        scalpel.move_to(start + np.array([travel * (frame + 1) / frames, 0.0, 0.0]))
+        stroke.frame(sim)
+    return stroke, rest, z
+
+
+def test_a_through_cut_leaves_two_pieces_and_no_link_across(organ: mc.Organ) -> None:
+    stroke, _, z = _stroke(organ, depth=0.2)
+    model = stroke.free_model
+    region = stroke.region
+    assert model.point_masses.sum() == pytest.approx(organ.sphere_masses.sum(), rel=1e-12)
+    rest = model.point_rest_positions
+    live = model.link_points[np.isfinite(model.link_compliances)]
+    side = rest[:, 2] >= z
+    assert np.count_nonzero(side[live[:, 0]] != side[live[:, 1]]) == 0
+    active = np.flatnonzero(region.node_active)
+    owner = np.repeat(region.node_points[active], region.neighbors.shape[1])
+    other = region.neighbors[active].ravel()
+    valid = other >= 0
+    assert np.count_nonzero(side[owner[valid]] != side[other[valid]]) == 0
+    pieces = body_pieces(model, region.node_points, region.neighbors)
+    assert len(pieces) == 2
+    assert sum(p.mass for p in pieces) == pytest.approx(organ.sphere_masses.sum(), rel=1e-12)
+    assert region.node_count > 100
+
+
+def test_a_shallow_incision_keeps_one_piece_and_nodes_stay_in_the_band(organ: mc.Organ) -> None:
+    stroke, _, z = _stroke(organ, depth=0.015)
+    region = stroke.region
+    pieces = body_pieces(stroke.free_model, region.node_points, region.neighbors)
+    assert len(pieces) == 1
+    rest = stroke.free_model.point_rest_positions[region.node_points[region.node_active]]
+    # Nodes only near the blade (band 1 cm, plus whole small spheres).
+    assert np.abs(rest[:, 2] - z).max() < 0.035
+    converted = region.node_count * 0.005**3
+    assert converted < 0.4 * stroke.free_model.total_mass / stroke.free_model.density

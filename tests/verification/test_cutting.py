@@ -1,0 +1,164 @@
+"""Volume cuts with the scalpel (docs/cutting.md): separation, exact mass, a stress-free rest
+state after the stroke, pieces that move on their own, and a cut organ that saves and loads."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import metacut as mc
+from metacut.errors import OrganFileError
+from metacut.sim.cutting.node_region import MAX_CONDITION, MIN_NEIGHBORS
+from tests.verification.conftest import box_organ
+
+LENGTH, HEIGHT, WIDTH = 0.1, 0.04, 0.04
+CUT_X = 0.5 * LENGTH + 0.0013
+
+
+@pytest.fixture(scope="module")
+def box() -> mc.Organ:
+    return box_organ(LENGTH, HEIGHT, WIDTH, spheres=120)
+
+
+def _through_cut(sim: mc.Simulation, frames: int = 20) -> mc.Scalpel:
+    """A vertical blade taller than the box sweeps across its width at x = CUT_X."""
+    scalpel = sim.add_scalpel(length=HEIGHT + 0.06)
+    start = np.array([CUT_X, -0.5 * HEIGHT - 0.03, -0.5 * WIDTH - 0.01])
+    scalpel.move_to(start)
+    sim.step()
+    scalpel.press()
+    for frame in range(frames):
+        scalpel.move_to(start + np.array([0.0, 0.0, (WIDTH + 0.02) * (frame + 1) / frames]))
+        sim.step()
+    scalpel.lift()
+    return scalpel
+
+
+def test_a_planar_through_cut_makes_two_pieces_with_no_link_across(box: mc.Organ) -> None:
+    sim = mc.Simulation(box, gravity=(0.0, 0.0, 0.0))
+    _through_cut(sim)
+    pieces = sim.pieces()
+    assert len(pieces) == 2
+    model = sim.model
+    rest = model.point_rest_positions
+    live = model.link_points[np.isfinite(model.link_compliances)]
+    side = rest[:, 0] >= CUT_X
+    assert np.count_nonzero(side[live[:, 0]] != side[live[:, 1]]) == 0
+    centres = rest[model.sphere_centre_points]
+    for piece in pieces:
+        on = centres[piece.spheres, 0] >= CUT_X
+        assert on.all() or not on.any()
+    mass = box.sphere_masses.sum()
+    assert abs(model.point_masses.sum() - mass) <= 1e-12 * mass
+    assert sum(p.rest_volume for p in pieces) == pytest.approx(box.surface.volume(), rel=0.02)
+    assert sim.organ.cut_triangles.shape[0] > 0
+
+
+def test_after_the_stroke_the_rest_state_is_stress_free(box: mc.Organ) -> None:
+    sim = mc.Simulation(box, gravity=(0.0, 0.0, 0.0))
+    _through_cut(sim)
+    rest = sim.model.point_rest_positions.copy()
+    sim.set_point_positions(rest, np.zeros_like(rest))
+    sim.step()
+    h = sim.frame_dt / sim.solver.substeps
+    moved = np.linalg.norm(sim.state.point_positions - rest, axis=1)
+    # Force that would move each point so far in a substep from rest, N.
+    force = sim.model.point_masses * moved / h**2
+    assert force.max() < 1e-8
+
+
+def test_a_piece_pinned_nowhere_falls_onto_the_table(box: mc.Organ) -> None:
+    sim = mc.Simulation(box, gravity=(0.0, 0.0, 0.0))
+    sim.pin(region=mc.Box((-1.0, -1.0, -1.0), (0.02, 1.0, 1.0)))
+    table = -0.5 * HEIGHT - 0.05
+    sim.set_table(table)
+    _through_cut(sim)
+    sim.control.gravity = np.array([0.0, -9.81, 0.0])
+    sim.step(90)
+    pieces = sim.pieces()
+    assert len(pieces) == 2
+    x = sim.state.point_positions
+    rest = sim.model.point_rest_positions
+    centres = sim.model.sphere_centre_points
+    for piece in pieces:
+        held = rest[centres[piece.spheres], 0].mean() < CUT_X
+        lowest = x[centres[piece.spheres], 1].min()
+        if held:
+            assert lowest > table + 0.02  # still hangs from its pin
+        else:
+            assert lowest < table + 0.015  # lies on the table (sphere radii above it)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="open: a through-cut of an organ that sags while it is cut leaves the two sides "
+    "linked after the stroke (docs/cutting.md, Known gaps)",
+)
+def test_a_through_cut_of_a_hanging_organ_separates_it(box: mc.Organ) -> None:
+    sim = mc.Simulation(box)
+    sim.pin(region=mc.Box((-1.0, -1.0, -1.0), (0.02, 1.0, 1.0)))
+    _through_cut(sim)
+    assert len(sim.pieces()) == 2
+
+
+def test_an_incision_that_ends_inside_leaves_one_piece_and_stays_stable(box: mc.Organ) -> None:
+    sim = mc.Simulation(box)
+    sim.pin(region=mc.Box((-1.0, -1.0, -1.0), (0.02, 1.0, 1.0)))
+    scalpel = sim.add_scalpel(length=0.04)
+    start = np.array([CUT_X, 0.5 * HEIGHT - 0.015, -0.5 * WIDTH - 0.01])
+    scalpel.move_to(start)
+    sim.step()
+    scalpel.press()
+    for frame in range(15):
+        scalpel.move_to(start + np.array([0.0, 0.0, 0.03 * (frame + 1) / 15]))
+        sim.step()
+        region = sim._stroke.region
+        front = np.flatnonzero(region.node_active & region.lost_neighbors)
+        assert np.isfinite(sim.state.point_positions).all()
+        # The crack front stays sound: merged away where it would not be.
+        assert ((region.neighbors[front] >= 0).sum(axis=1) >= MIN_NEIGHBORS).all()
+        assert (region.condition[front] <= MAX_CONDITION).all()
+    scalpel.lift()
+    assert len(sim.pieces()) == 1
+    sim.step(120)
+    assert np.isfinite(sim.state.point_positions).all()
+    assert len(sim.pieces()) == 1
+
+
+def test_the_blade_feels_the_cut_against_its_motion(box: mc.Organ) -> None:
+    sim = mc.Simulation(box, gravity=(0.0, 0.0, 0.0))
+    scalpel = sim.add_scalpel(length=HEIGHT + 0.06, toughness=200.0)
+    start = np.array([CUT_X, -0.5 * HEIGHT - 0.03, -0.5 * WIDTH - 0.01])
+    scalpel.move_to(start)
+    sim.step()
+    scalpel.press()
+    forces = []
+    for frame in range(20):
+        scalpel.move_to(start + np.array([0.0, 0.0, (WIDTH + 0.02) * (frame + 1) / 20]))
+        sim.step()
+        forces.append(scalpel.force)
+    scalpel.lift()
+    forces = np.array(forces)
+    inside = np.linalg.norm(forces, axis=1) > 0.0
+    assert inside.sum() >= 10
+    assert (forces[inside, 2] < 0.0).all()  # the blade moves +z
+    # toughness x depth: the whole blade height inside the box is the box's height.
+    assert np.abs(forces[inside, 2]).max() == pytest.approx(200.0 * HEIGHT, rel=0.35)
+
+
+def test_a_cut_organ_saves_and_loads_exactly(box: mc.Organ, tmp_path) -> None:
+    sim = mc.Simulation(box, gravity=(0.0, 0.0, 0.0))
+    _through_cut(sim)
+    cut = sim.organ
+    path = tmp_path / "cut.organ"
+    cut.save(path)
+    again = mc.load_organ(path)
+    for name in ("sphere_centers", "sphere_radii", "sphere_masses", "link_pairs", "cut_triangles"):
+        assert np.array_equal(getattr(again, name), getattr(cut, name))
+    resumed = mc.Simulation(again, gravity=(0.0, 0.0, 0.0))
+    assert len(resumed.pieces()) == 2
+    resumed.step(5)
+    assert np.isfinite(resumed.state.point_positions).all()
+    path.write_bytes(path.read_bytes()[: len(path.read_bytes()) // 2])
+    with pytest.raises(OrganFileError, match="truncated or corrupt"):
+        mc.load_organ(path)
