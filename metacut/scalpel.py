@@ -162,7 +162,13 @@ def end_stroke(sim: Simulation, stroke: Stroke) -> float:
     start = time.perf_counter()
     region = stroke.region
     state = sim.state
-    crossed = np.flatnonzero(region.crossed & ~region.dead & ~region.frozen)
+    model = region.model
+    rest = model.point_rest_positions
+    centres = np.repeat(model.sphere_points[:, :1], 4, axis=1).ravel()
+    extents = model.sphere_points[:, 1:].ravel()
+    # Spheres whose own points lie across a cut (the blade went through their ball).
+    across = stroke.cutter.crosses(rest[centres], rest[extents]).reshape(-1, 4).any(axis=1)
+    crossed = np.flatnonzero((region.crossed | across) & ~region.dead & ~region.frozen)
     if crossed.size:
         region.absorb(
             crossed, state.point_positions, state.point_velocities, state.sphere_rotations

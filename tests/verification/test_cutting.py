@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 import metacut as mc
 from metacut.errors import OrganFileError
@@ -162,3 +164,46 @@ def test_a_cut_organ_saves_and_loads_exactly(box: mc.Organ, tmp_path) -> None:
     path.write_bytes(path.read_bytes()[: len(path.read_bytes()) // 2])
     with pytest.raises(OrganFileError, match="truncated or corrupt"):
         mc.load_organ(path)
+
+
+@pytest.fixture(scope="module")
+def small_liver() -> mc.Organ:
+    return mc.default_organ(spheres=150)
+
+
+@settings(
+    max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    start=st.tuples(*[st.floats(-1.0, 1.0)] * 3),
+    heading=st.floats(0.0, 2.0 * np.pi),
+    tilt=st.floats(-0.6, 0.6),
+    depth=st.floats(0.01, 0.08),
+    travel=st.floats(0.02, 0.2),
+    frames=st.integers(4, 12),
+)
+def test_random_strokes_conserve_mass_and_never_fail(
+    small_liver: mc.Organ, start, heading, tilt, depth, travel, frames
+) -> None:
+    sim = mc.Simulation(small_liver)
+    rest = sim.model.point_rest_positions
+    low, high = rest.min(axis=0), rest.max(axis=0)
+    centre, half = 0.5 * (low + high), 0.5 * (high - low)
+    tip = centre + np.asarray(start) * half
+    direction = np.array([np.cos(heading), 0.0, np.sin(heading)])
+    axis = np.array([np.sin(tilt) * -direction[2], np.cos(tilt), np.sin(tilt) * direction[0]])
+    edge = -direction
+    rotation = np.column_stack([np.cross(axis, edge), axis, edge])
+    scalpel = sim.add_scalpel(length=depth)
+    scalpel.move_to(tip, rotation)
+    sim.step()
+    scalpel.press()
+    for frame in range(frames):
+        scalpel.move_to(tip + direction * travel * (frame + 1) / frames, rotation)
+        sim.step()
+    scalpel.lift()
+    sim.step(10)
+    mass = small_liver.sphere_masses.sum()
+    assert abs(sim.model.point_masses.sum() - mass) <= 1e-12 * mass
+    assert np.isfinite(sim.state.point_positions).all()
+    assert sim._stroke is None and sim.model.point_count == 5 * sim.model.sphere_count

@@ -129,9 +129,14 @@ def finish_stroke(
         donors.append(slots)
     centres_all = np.concatenate(centres)
     radii_all = np.concatenate(radii)
-    new_first = int(survivors_mask.sum())
-    radii_all[new_first:] = _fit_extent(centres_all[new_first:], radii_all[new_first:], crosses)
     masses_all = np.concatenate(masses)
+    new_first = int(survivors_mask.sum())
+    radii_all[new_first:], straddling = _fit_extent(
+        centres_all[new_first:], radii_all[new_first:], crosses
+    )
+    centres_all, radii_all, masses_all = _merge_away(
+        centres_all, radii_all, masses_all, new_first, straddling, crosses
+    )
     new_spheres = np.arange(int(survivors_mask.sum()), len(radii_all), dtype=np.int64)
     links = _links(organ, region, survivors, centres_all, radii_all, new_spheres, crosses)
     offsets, neighbors = adjacency_csr(links, len(radii_all))
@@ -175,25 +180,62 @@ def _fit_extent(
     centres: np.ndarray,
     radii: np.ndarray,
     crosses: Callable[[np.ndarray, np.ndarray], np.ndarray],
-) -> np.ndarray:
+) -> tuple[np.ndarray, np.ndarray]:
     """Radii shrunk (by 0.8 at a time, at most 0.8^6) until no extent point of a new sphere
-    lies across a cut from its centre (the points' links would cross it)."""
+    lies across a cut from its centre (the points' links would cross it); and (M,) bool the
+    spheres still straddling a cut then (their centre lies on it)."""
     from metacut.model.body import EXTENT_DISTANCE, TETRAHEDRON
 
     radii = radii.copy()
     todo = np.arange(len(radii))
-    for _ in range(6):
+    for _ in range(7):
         if todo.size == 0:
             break
-        ends = (
-            centres[todo, None, :]
-            + TETRAHEDRON[None] * (EXTENT_DISTANCE * radii[todo])[:, None, None]
-        )
+        offsets = TETRAHEDRON[None] * (EXTENT_DISTANCE * radii[todo])[:, None, None]
+        ends = centres[todo, None, :] + offsets
         starts = np.repeat(centres[todo], 4, axis=0)
         bad = crosses(starts, ends.reshape(-1, 3)).reshape(-1, 4).any(axis=1)
         todo = todo[bad]
         radii[todo] *= 0.8
-    return radii
+    straddling = np.zeros(len(radii), dtype=bool)
+    straddling[todo] = True
+    radii[todo] /= 0.8
+    return radii, straddling
+
+
+def _merge_away(
+    centres: np.ndarray,
+    radii: np.ndarray,
+    masses: np.ndarray,
+    new_first: int,
+    straddling: np.ndarray,
+    crosses: Callable[[np.ndarray, np.ndarray], np.ndarray],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Drop the new spheres (from ``new_first`` on) that straddle a cut or coincide with an
+    earlier sphere, giving each one's mass to its nearest remaining sphere that it sees (no
+    cut between the centres), so total mass is unchanged."""
+    count = len(radii)
+    keep = np.ones(count, dtype=bool)
+    keep[new_first:] = ~straddling
+    rounded = np.round(centres / 1e-7).astype(np.int64)
+    _, first = np.unique(rounded, axis=0, return_index=True)
+    duplicate = np.ones(count, dtype=bool)
+    duplicate[first] = False
+    duplicate[:new_first] = False
+    keep &= ~duplicate
+    gone = np.flatnonzero(~keep)
+    if gone.size == 0:
+        return centres, radii, masses
+    kept = np.flatnonzero(keep)
+    k = min(LONELY_CANDIDATES, len(kept))
+    _, near = cKDTree(centres[kept]).query(centres[gone], k=k)
+    near = kept[np.asarray(near).reshape(len(gone), k)]
+    starts = np.repeat(centres[gone], k, axis=0)
+    blocked = crosses(starts, centres[near.ravel()]).reshape(near.shape)
+    target = near[np.arange(len(gone)), np.argmax(~blocked, axis=1)]
+    masses = masses.copy()
+    np.add.at(masses, target, masses[gone])
+    return centres[keep], radii[keep], masses[keep]
 
 
 def cut_link_mask(

@@ -317,8 +317,8 @@ class NodeRegion:
         scale = np.minimum(point_kept[ends[:, 0]], point_kept[ends[:, 1]])
         touched = np.isin(sphere_of[ends[:, 0]], spheres) | np.isin(sphere_of[ends[:, 1]], spheres)
         for array, base in zip(self.link_arrays, self.base_link_compliances, strict=True):
-            with np.errstate(divide="ignore"):
-                value = np.where(scale[touched] > 0.0, base[touched] / scale[touched], np.inf)
+            value = np.full(int(touched.sum()), np.inf)
+            np.divide(base[touched], scale[touched], out=value, where=scale[touched] > 0.0)
             array[touched] = np.where(self.link_cut[touched], np.inf, value)
 
     def _kill(self, spheres: np.ndarray) -> None:

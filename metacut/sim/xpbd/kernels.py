@@ -39,8 +39,11 @@ NO_CONTACT = -1
 TABLE_CONTACT = -2
 
 #: Options of the kernels only other kernels call: no Python or C entry point is built (each
-#: would unpack every array of the bundles, a large share of the cold compile).
-INTERNAL = {"no_cpython_wrapper": True, "no_cfunc_wrapper": True}
+#: would unpack every array of the bundles, a large share of the cold compile), and no reference
+#: counting: they allocate nothing, and numba would otherwise increment and decrement every
+#: array of the bundles they take at each call (atomics the two threads share). A kernel here
+#: that allocates fails to compile.
+INTERNAL = {"no_cpython_wrapper": True, "no_cfunc_wrapper": True, "_nrt": False}
 
 
 @njit(cache=True, **INTERNAL)
@@ -188,7 +191,8 @@ class PartPass(IntEnum):
     SPHERE_FRAMES = 2
 
 
-@njit(cache=True, parallel=prange_only(), **INTERNAL)
+# Reference counting stays on here, for numba's parallel launch.
+@njit(cache=True, parallel=prange_only(), no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def parts_side_by_side(kind, body, state, work, flag, inv_h2, gamma, first):
     """Run the pass ``kind`` (PartPass) on the solver parts side by side, one thread each.
 
