@@ -109,10 +109,7 @@ class Stroke:
             world, sim._free_model, sim.state.point_positions, sim.state.sphere_rotations, None
         )
         self.force = np.zeros(3)
-        self.edge_force = np.zeros((0, 3))
-        self.edge_points = np.zeros(0, dtype=np.int64)
         self.peak_nodes = 0
-        self.frames = 0
 
     def frame(self, sim: Simulation) -> None:
         """This frame's cut, before the solver runs."""
@@ -145,7 +142,6 @@ class Stroke:
             self.force = np.zeros(3)
         self.blade_rest = rest
         self.blade_world = world
-        self.frames += 1
 
 
 def begin_stroke(sim: Simulation, scalpel: Scalpel) -> Stroke:

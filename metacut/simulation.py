@@ -256,8 +256,8 @@ class Scalpel(Tool):
 
     ``press()`` starts a stroke (tissue the blade passes through from then on separates),
     ``lift()`` ends it. ``force`` is the cutting resistance: ``toughness x depth`` (J/m^2 x m
-    of blade inside the tissue) against the blade's motion, over the last frame; the tissue at
-    the edge feels the opposite force.
+    of blade inside the tissue) against the blade's motion, over the last frame (the tissue is
+    not yet pushed back by it).
     """
 
     kind = ToolKind.SCALPEL

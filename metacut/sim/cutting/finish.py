@@ -21,7 +21,7 @@ from scipy.spatial import cKDTree
 
 from metacut.geometry import resphere
 from metacut.geometry.sphere_graph import adjacency_csr, laplacian_rest
-from metacut.model.body import POINTS_PER_SPHERE, BodyModel
+from metacut.model.body import EXTENT_DISTANCE, POINTS_PER_SPHERE, TETRAHEDRON, BodyModel
 from metacut.model.organ import Organ
 from metacut.sim.cutting.node_region import NodeRegion
 
@@ -184,8 +184,6 @@ def _fit_extent(
     """Radii shrunk (by 0.8 at a time, at most 0.8^6) until no extent point of a new sphere
     lies across a cut from its centre (the points' links would cross it); and (M,) bool the
     spheres still straddling a cut then (their centre lies on it)."""
-    from metacut.model.body import EXTENT_DISTANCE, TETRAHEDRON
-
     radii = radii.copy()
     todo = np.arange(len(radii))
     for _ in range(7):
@@ -442,8 +440,6 @@ def _new_points(
     donors: list[np.ndarray],
 ) -> tuple[np.ndarray, np.ndarray]:
     """Current positions and velocities of every point of the cut organ's body."""
-    from metacut.model.body import EXTENT_DISTANCE, TETRAHEDRON
-
     model = region.model
     count = len(radii)
     rest_points = np.concatenate(

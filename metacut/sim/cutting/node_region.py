@@ -129,7 +129,6 @@ class NodeRegion:
         self.cluster_excluded = np.zeros(len(model.cluster_points), dtype=bool)
         self.used = 0
         self.merged = 0
-        self.changed_links = False
 
     # ----------------------------------------------------------------------------- queries
     @property
@@ -499,7 +498,6 @@ class NodeRegion:
                 model.volume_compliances[inner] = np.inf
                 model.laplacian_compliances[inner] = np.inf
                 self._exclude_from_clusters()
-                self.changed_links = True
         active = np.flatnonzero(self.node_active)
         if active.size:
             rows = self.neighbors[active]
@@ -517,7 +515,6 @@ class NodeRegion:
                     self.lost_neighbors[lost] = True
                     self._rebuild_rows(lost)
                     changed[lost] = True
-                    self.changed_links = True
         return changed
 
     def _rebuild_shapes(self, changed: np.ndarray, cut: np.ndarray) -> None:
