@@ -42,6 +42,7 @@ def test_nodes_of_any_count_have_the_type_of_no_nodes():
 def test_pins_tools_and_a_table_added_between_steps_run_the_compiled_kernels():
     sim = mc.Simulation(mc.default_organ(spheres=30))
     sim.step()
+    sim.set_point_positions(sim.point_positions())  # enters sphere_frames from Python once
     kernels_used = (kernels.advance_frame, kernels.parts_side_by_side, kernels.sphere_frames)
     before = [len(k.signatures) for k in kernels_used]
     rest = sim.model.point_rest_positions
