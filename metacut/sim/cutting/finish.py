@@ -15,11 +15,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from metacut.geometry import resphere
+from metacut.geometry.node_lattice import connected_pieces
 from metacut.geometry.sphere_graph import adjacency_csr, laplacian_rest
 from metacut.model.body import EXTENT_DISTANCE, POINTS_PER_SPHERE, TETRAHEDRON, BodyModel
 from metacut.model.organ import Organ
@@ -71,11 +70,9 @@ def node_groups(region: NodeRegion) -> tuple[np.ndarray, np.ndarray, int]:
     pairs_a = owner[valid]
     pairs_b = local[other_slot]
     keep = pairs_b >= 0
-    graph = coo_matrix(
-        (np.ones(int(keep.sum())), (pairs_a[keep], pairs_b[keep])), shape=(len(active),) * 2
-    )
-    count, labels = connected_components(graph, directed=False)
-    return active, labels.astype(np.int64), int(count)
+    pairs = np.stack([pairs_a[keep], pairs_b[keep]], axis=1)
+    labels, count = connected_pieces(len(active), pairs)
+    return active, labels, int(count)
 
 
 def finish_stroke(
@@ -411,8 +408,7 @@ def _greedy_capped(pairs: np.ndarray, degree: np.ndarray, cap: int) -> np.ndarra
 
 
 def _shells(links: np.ndarray, count: int) -> np.ndarray:
-    graph = coo_matrix((np.ones(len(links)), (links[:, 0], links[:, 1])), shape=(count, count))
-    return connected_components(graph, directed=False)[1].astype(np.int64)
+    return connected_pieces(count, links)[0]
 
 
 def _bound_across(

@@ -5,9 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
+from metacut.geometry.node_lattice import connected_pieces
 from metacut.model.body import BodyModel
 
 
@@ -46,9 +45,7 @@ def body_pieces(
         other = node_neighbors.ravel()
         valid = other >= 0
         pairs.append(np.stack([owner[valid], other[valid]], axis=1))
-    edges = np.concatenate(pairs)
-    graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(count, count))
-    _, labels = connected_components(graph, directed=False)
+    labels, _ = connected_pieces(count, np.concatenate(pairs))
     massive = model.point_masses > 0.0
     centres = model.sphere_centre_points
     node_slots = np.arange(0 if node_points is None else len(node_points))
