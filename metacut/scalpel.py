@@ -110,6 +110,7 @@ class Stroke:
         )
         self.force = np.zeros(3)
         self.peak_nodes = 0
+        self.first_frame = True
 
     def frame(self, sim: Simulation) -> None:
         """This frame's cut, before the solver runs."""
@@ -122,7 +123,10 @@ class Stroke:
         new = cutter.sweep.append_ribbon(self.blade_rest, rest, self.number)
         swept = cutter.sweep.triangles[new.start : new.stop].reshape(-1, 3)
         band = cutter.band
-        for polyline in (self.blade_rest, rest):
+        # The previous pose's band was converted last frame (or, on the first, not yet).
+        polylines = (self.blade_rest, rest) if self.first_frame else (rest,)
+        self.first_frame = False
+        for polyline in polylines:
             region.advance(
                 polyline,
                 band,

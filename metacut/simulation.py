@@ -348,6 +348,8 @@ class Simulation:
         self._surface_query: SurfaceQuery | None = None
         self.stroke_seconds: list[float] = []
         self.stroke_peak_nodes: list[int] = []
+        # held material per pinned region, reused when a cut leaves its spheres as they were
+        self._held_cache: dict = {}
         self._load_organ(organ)
         normals = self.state.surface_normals
         self._backup: BodyState = rest_state(self.model, self._rest_vertices, normals)
@@ -470,7 +472,7 @@ class Simulation:
             )
         else:
             region = _region(region, "pin")
-            hold = region_hold(self.model, region)
+            hold = region_hold(self.model, region, self._held_cache)
             if hold.count == 0:
                 rest = self.model.point_rest_positions
                 raise SimulationError(
@@ -759,7 +761,7 @@ class Simulation:
         self._backup = rest_state(self.model, self._rest_vertices, state.surface_normals)
         for pin in self.pins:
             if pin.region is not None:
-                pin.hold = region_hold(self.model, pin.region)
+                pin.hold = region_hold(self.model, pin.region, self._held_cache)
             else:
                 spheres = old_spheres[pin.hold.points]
                 held = survivors[spheres[spheres >= 0]]

@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy.spatial import cKDTree
 
 from metacut.errors import SimulationError
@@ -183,60 +184,108 @@ REGION_TYPES = (Box, Balls, SurfaceSpot)
 
 
 def held_material(
-    region: Region, centres: np.ndarray, radii: np.ndarray
+    region: Region, centres: np.ndarray, radii: np.ndarray, cache: dict | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """The spheres' material inside ``region``, sphere by sphere.
 
     The material is the union of the balls, split between them by their power cells (the
     partition that gives the spheres their masses, ``metacut.geometry.sphere_mass``): a grid
     over the part of the region the balls reach, of spacing ``HELD_GRID_RADII`` times the
-    smallest radius (coarser where that would exceed ``HELD_GRID_SAMPLES`` samples), each
-    sample given to the ball of least power distance if it lies in that ball.
+    smallest radius of those balls (coarser where that would exceed ``HELD_GRID_SAMPLES``
+    samples), each sample given to the ball of least power distance if it lies in that ball.
+    The result depends only on the balls that reach the region's bounds.
 
     Args:
         region: the region.
         centres: (S, 3) float64 ball centres, m.
         radii: (S,) float64 ball radii, m.
+        cache: a dict to keep the result in, per region: a later call with the same balls
+            near the region (a cut far from it) returns it without sampling again.
 
     Returns:
         volumes: (S,) float64 m^3 of each sphere's material inside the region.
         centroids: (S, 3) float64 its centroid, m (the ball's centre where there is none).
     """
-    from metacut.geometry.sphere_mass import power_cell_owner
-
-    lower, upper = region.bounds()
-    lower = np.maximum(lower, (centres - radii[:, None]).min(axis=0))
-    upper = np.minimum(upper, (centres + radii[:, None]).max(axis=0))
     volumes = np.zeros(len(radii))
     centroids = np.array(centres, dtype=np.float64)
+    lower, upper = region.bounds()
+    near = np.flatnonzero(
+        np.all((centres + radii[:, None] >= lower) & (centres - radii[:, None] <= upper), axis=1)
+    )
+    if near.size == 0:
+        return volumes, centroids
+    lower = np.maximum(lower, (centres[near] - radii[near, None]).min(axis=0))
+    upper = np.minimum(upper, (centres[near] + radii[near, None]).max(axis=0))
     if np.any(upper <= lower):
         return volumes, centroids
     extent = upper - lower
     spacing = max(
-        HELD_GRID_RADII * float(radii.min()),
+        HELD_GRID_RADII * float(radii[near].min()),
         float(np.prod(extent) / HELD_GRID_SAMPLES) ** (1.0 / 3.0),
     )
-    axes = [
-        lower[k] + spacing * (np.arange(max(1, round(extent[k] / spacing))) + 0.5) for k in range(3)
-    ]
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    grid = grid[region.contains(grid)]
-    near = np.flatnonzero(
-        np.all((centres + radii[:, None] >= lower) & (centres - radii[:, None] <= upper), axis=1)
-    )
-    if grid.size == 0 or near.size == 0:
+    shape = np.array([max(1, round(extent[k] / spacing)) for k in range(3)], dtype=np.int64)
+    key = (centres[near].tobytes(), radii[near].tobytes())
+    known = None if cache is None else cache.get(id(region))
+    if known is not None and known[0] is region and known[1] == key:
+        volumes[near], centroids[near] = known[2]
         return volumes, centroids
-    owner = near[power_cell_owner(grid, centres[near], radii[near])]
-    offset = grid - centres[owner]
-    inside = np.einsum("ij,ij->i", offset, offset) <= radii[owner] ** 2
-    grid, owner = grid[inside], owner[inside]
+    cell_owner = np.full(int(np.prod(shape)), -1, dtype=np.int64)
+    _ball_owners(
+        np.ascontiguousarray(lower),
+        spacing,
+        shape,
+        np.ascontiguousarray(centres[near], dtype=np.float64),
+        np.ascontiguousarray(radii[near], dtype=np.float64),
+        cell_owner,
+    )
+    cells = np.flatnonzero(cell_owner >= 0)
+    index = np.stack(np.unravel_index(cells, tuple(shape)), axis=1)
+    grid = lower + spacing * (index + 0.5)
+    inside = region.contains(grid)
+    grid, owner = grid[inside], near[cell_owner[cells[inside]]]
     counts = np.bincount(owner, minlength=len(radii))
     volumes = counts * spacing**3
     held = counts > 0
     for axis in range(3):
         sums = np.bincount(owner, weights=grid[:, axis], minlength=len(radii))
         centroids[held, axis] = sums[held] / counts[held]
+    if cache is not None:
+        cache[id(region)] = (region, key, (volumes[near], centroids[near]))
     return volumes, centroids
+
+
+@njit(cache=True)
+def _ball_owners(lower, spacing, shape, centres, radii, owner):
+    """Owner of each sample ``lower + spacing (index + 1/2)`` of a regular grid (``lower``
+    (3,), m; ``spacing``, m; ``shape`` (3,) int64 samples per axis; flat C order in
+    ``owner``): among the balls that contain it, the one of least power distance
+    ``|p - c|^2 - r^2``, the earliest on ties; -1 in none.
+
+    The ball of least power distance over all balls owns a sample inside any ball (its power
+    distance is then negative, so the sample is inside it too): scattering each ball over the
+    samples in its bounds gives the power-cell owner without visiting every pair.
+    """
+    best = np.full(owner.shape[0], np.inf)
+    for b in range(centres.shape[0]):
+        r = radii[b]
+        low = np.empty(3, dtype=np.int64)
+        high = np.empty(3, dtype=np.int64)
+        for k in range(3):
+            low[k] = max(0, int(np.floor((centres[b, k] - r - lower[k]) / spacing - 0.5)))
+            high[k] = min(
+                shape[k] - 1, int(np.ceil((centres[b, k] + r - lower[k]) / spacing - 0.5))
+            )
+        for i in range(low[0], high[0] + 1):
+            dx = lower[0] + spacing * (i + 0.5) - centres[b, 0]
+            for j in range(low[1], high[1] + 1):
+                dy = lower[1] + spacing * (j + 0.5) - centres[b, 1]
+                row = (i * shape[1] + j) * shape[2]
+                for k in range(low[2], high[2] + 1):
+                    dz = lower[2] + spacing * (k + 0.5) - centres[b, 2]
+                    power = dx * dx + dy * dy + dz * dz - r * r
+                    if power <= 0.0 and power < best[row + k]:
+                        best[row + k] = power
+                        owner[row + k] = b
 
 
 def held_fractions(region: Region, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:

@@ -675,6 +675,14 @@ def boundary_samples_from_triangles(
     empty = (np.zeros((0, 3)), np.zeros((0, 3)))
     if len(tri) == 0 or len(xyz) == 0:
         return empty
+    # only triangles whose bounding box comes within reach of the group's can give samples
+    near = np.all(
+        (tri.min(axis=1) <= xyz.max(axis=0) + reach) & (tri.max(axis=1) >= xyz.min(axis=0) - reach),
+        axis=1,
+    )
+    tri = tri[near]
+    if len(tri) == 0:
+        return empty
     normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     area2 = np.linalg.norm(normal, axis=1)
     edges = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max(axis=1)

@@ -14,13 +14,13 @@ stiffness ``lambda - mu`` brings the Poisson ratio to the one asked for.
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass
 
 import numpy as np
 
 from metacut.errors import SimulationError
 from metacut.geometry.edge_colouring import greedy_edge_colours
+from metacut.geometry.pair_diagonals import DIAGONAL_SUBSETS, pair_diagonals
 from metacut.model.material import Material
 from metacut.model.organ import Organ
 
@@ -85,6 +85,8 @@ class BodyModel:
         laplacian_rest: (S, 3) float64, m: rest centre minus the mean of neighbour centres.
         laplacian_compliances: (S,) float64, m/N.
         sphere_neighbor_offsets, sphere_neighbor_indices: CSR sphere adjacency (int64).
+        link_diagonals: (L_s,) int64 per sphere link (the organ's ``link_pairs``), the row of
+            ``DIAGONAL_SUBSETS`` its four diagonals were taken from.
     """
 
     material: Material
@@ -114,6 +116,7 @@ class BodyModel:
     laplacian_compliances: np.ndarray
     sphere_neighbor_offsets: np.ndarray
     sphere_neighbor_indices: np.ndarray
+    link_diagonals: np.ndarray
 
     @property
     def point_count(self) -> int:
@@ -173,8 +176,8 @@ def build_body(
     point_spheres[sphere_points] = np.arange(len(radii))[:, None]
     point_parts = sphere_parts[point_spheres]
 
-    link_points, link_part_offsets = _link_points(
-        organ.link_pairs, sphere_points, point_parts, positions
+    link_points, link_part_offsets, diagonals = _link_points(
+        organ.link_pairs, sphere_points, point_parts, positions, organ.link_diagonals
     )
     span = positions[link_points[:, 0]] - positions[link_points[:, 1]]
     # The kernel's own arithmetic (left to right), so the rest state is an exact equilibrium.
@@ -235,6 +238,7 @@ def build_body(
         laplacian_compliances=laplacian_compliances,
         sphere_neighbor_offsets=np.ascontiguousarray(offsets, dtype=np.int64),
         sphere_neighbor_indices=np.ascontiguousarray(neighbors, dtype=np.int64),
+        link_diagonals=diagonals,
     )
 
 
@@ -291,8 +295,10 @@ def _link_points(
     sphere_points: np.ndarray,
     point_parts: np.ndarray,
     positions: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """(L, 2) point pairs grouped by solver part, and the (SOLVER_PARTS + 2,) group bounds.
+    fixed_diagonals: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(L, 2) point pairs grouped by solver part, the (SOLVER_PARTS + 2,) group bounds and
+    the (L_s,) diagonal choice of each sphere link (:func:`_diagonals`).
 
     Within a sphere every pair of its five points is linked (the sphere keeps its shape).
     Between linked spheres i and j: extent point k to extent point k (their tetrahedra are
@@ -311,10 +317,8 @@ def _link_points(
     cj = sphere_points[sphere_links[:, 1], :1]
     ei = sphere_points[sphere_links[:, 0], 1:]
     ej = sphere_points[sphere_links[:, 1], 1:]
-    between = [
-        np.stack([ei, ej], axis=2).reshape(-1, 2),
-        _diagonals(ci[:, 0], cj[:, 0], ei, ej, positions),
-    ]
+    diagonal_links, choices = _diagonals(ci[:, 0], cj[:, 0], ei, ej, positions, fixed_diagonals)
+    between = [np.stack([ei, ej], axis=2).reshape(-1, 2), diagonal_links]
     links = np.concatenate([intra, *between]).astype(np.int64)
     part_p, part_q = point_parts[links[:, 0]], point_parts[links[:, 1]]
     group = np.where(part_p == part_q, part_p, SOLVER_PARTS)
@@ -324,15 +328,27 @@ def _link_points(
         colours = greedy_edge_colours(members, len(point_parts))
         ordered.append(members[np.argsort(colours, kind="stable")])
     bounds = np.concatenate([[0], np.cumsum([len(m) for m in ordered])]).astype(np.int64)
-    return np.ascontiguousarray(np.concatenate(ordered)), bounds
+    return np.ascontiguousarray(np.concatenate(ordered)), bounds, choices
 
 
 def _diagonals(
-    ci: np.ndarray, cj: np.ndarray, ei: np.ndarray, ej: np.ndarray, positions: np.ndarray
-) -> np.ndarray:
-    """(4 P, 2) diagonal links of P linked sphere pairs: per pair, the four of the eight
-    candidates (centre i to extent points of j, centre j to extent points of i) that leave the
-    pair stiffest against its weakest relative rigid motion.
+    ci: np.ndarray,
+    cj: np.ndarray,
+    ei: np.ndarray,
+    ej: np.ndarray,
+    positions: np.ndarray,
+    fixed: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(4 P, 2) diagonal links of P linked sphere pairs and (P,) the row of
+    ``DIAGONAL_SUBSETS`` each came from: per pair, the four of the eight candidates (centre i
+    to extent points of j, centre j to extent points of i) that leave the pair stiffest
+    against its weakest relative rigid motion.
+
+    ``fixed`` (P,) int64, when given, is the organ's own choice per pair (a cut organ keeps the
+    choice of every pair it leaves): rows >= 0 are taken as they are, and -1 (the pairs a cut
+    made) chooses by the weakest of the five motions other than the twist
+    (:func:`metacut.geometry.pair_diagonals.pair_diagonals`, a numba kernel, so a stroke's
+    end takes milliseconds). Without it every pair chooses by the rule below.
 
     For sphere j moving rigidly against sphere i (translation t, rotation w about c_j, scaled
     by the pair's mean extent so both are lengths), link e of length l stretches by
@@ -347,9 +363,36 @@ def _diagonals(
     eigenvalue is 0 up to rounding (~1e-15 of the largest) and rounding in ``eigvalsh``
     decides the choice. This loop (70 batches of eigenvalue problems) is most of the time.
     """
-    pairs = len(ci)
     start = np.concatenate([np.repeat(ci[:, None], 4, axis=1), ei], axis=1)
     end = np.concatenate([ej, np.repeat(cj[:, None], 4, axis=1)], axis=1)
+    if fixed is None:
+        choice = _six_motion_choice(ci, cj, ei, ej, positions, start, end)
+    else:
+        choice = np.asarray(fixed, dtype=np.int64).copy()
+        chosen = choice < 0
+        if chosen.any():
+            choice[chosen] = pair_diagonals(
+                positions, ci[chosen], cj[chosen], ei[chosen], ej[chosen]
+            )
+    subsets = DIAGONAL_SUBSETS[choice]
+    links = np.stack(
+        [np.take_along_axis(start, subsets, 1), np.take_along_axis(end, subsets, 1)], axis=2
+    ).reshape(-1, 2)
+    return links, choice
+
+
+def _six_motion_choice(
+    ci: np.ndarray,
+    cj: np.ndarray,
+    ei: np.ndarray,
+    ej: np.ndarray,
+    positions: np.ndarray,
+    start: np.ndarray,
+    end: np.ndarray,
+) -> np.ndarray:
+    """(P,) row of ``DIAGONAL_SUBSETS`` whose 6x6 stiffness has the largest smallest
+    eigenvalue (the rule of :func:`_diagonals`, numpy)."""
+    pairs = len(ci)
     centre_j = positions[cj]
     scale = 0.5 * (
         np.linalg.norm(positions[ei[:, 0]] - positions[ci], axis=1)
@@ -367,16 +410,14 @@ def _diagonals(
     candidates = gradients(start, end)
     base_stiffness = np.einsum("pli,plj->pij", base, base)
     best = np.full(pairs, -np.inf)
-    choice = np.zeros((pairs, 4), dtype=np.int64)
-    for combo in itertools.combinations(range(8), 4):
+    choice = np.zeros(pairs, dtype=np.int64)
+    for row, combo in enumerate(DIAGONAL_SUBSETS):
         chosen = candidates[:, combo]
         weakest = np.linalg.eigvalsh(base_stiffness + np.einsum("pli,plj->pij", chosen, chosen))
         better = weakest[:, 0] > best
         best[better] = weakest[better, 0]
-        choice[better] = combo
-    return np.stack(
-        [np.take_along_axis(start, choice, 1), np.take_along_axis(end, choice, 1)], axis=2
-    ).reshape(-1, 2)
+        choice[better] = row
+    return choice
 
 
 def _clusters(

@@ -20,6 +20,9 @@ from metacut.geometry.sphere_graph import component_count
 from metacut.io.surface_mesh import SurfaceMesh
 from metacut.version import __version__
 
+#: Ways of taking four diagonals of eight (``link_diagonals`` values are below it).
+DIAGONAL_CHOICES = 70
+
 ORGAN_ARRAYS = (
     "sphere_centers",
     "sphere_radii",
@@ -80,6 +83,11 @@ class Organ:
         cut_triangles: (T, 3, 3) float64, m: every surface a scalpel has swept through this
             organ, in rest coordinates (empty for an uncut organ). No link crosses them, and
             later cuts and skin bindings respect them.
+        link_diagonals: (L,) int64 per link, which four diagonals join the pair's points
+            (a row of ``metacut.geometry.pair_diagonals.DIAGONAL_SUBSETS``; -1: chosen by the
+            twist-free rule when the body is built), or None: every pair by the body's own
+            rule (``metacut.model.body``). A cut keeps the choice of every pair it leaves
+            and gives its new pairs -1.
     """
 
     surface: SurfaceMesh
@@ -100,6 +108,7 @@ class Organ:
     quality: dict[str, float] = field(default_factory=dict)
     build_seconds: float | None = None
     cut_triangles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 3)))
+    link_diagonals: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         problems = _shape_problems(self)
@@ -185,6 +194,7 @@ def load_organ(path: str | os.PathLike) -> Organ:
             build=dict(header.get("build", {})),
             quality=dict(header.get("quality", {})),
             cut_triangles=arrays.get("cut_triangles", np.zeros((0, 3, 3))),
+            link_diagonals=arrays.get("link_diagonals"),
         )
     except (KeyError, TypeError, ValueError) as error:
         raise OrganFileError(
@@ -216,6 +226,8 @@ def _arrays(organ: Organ) -> dict[str, np.ndarray]:
     arrays.update({name: getattr(organ, name) for name in ORGAN_ARRAYS})
     if len(organ.cut_triangles):
         arrays["cut_triangles"] = organ.cut_triangles
+    if organ.link_diagonals is not None:
+        arrays["link_diagonals"] = organ.link_diagonals
     return arrays
 
 
@@ -248,4 +260,12 @@ def _shape_problems(organ: Organ) -> list[str]:
         problems.append("skin_sphere_indices out of range")
     if organ.link_pairs.size and (organ.link_pairs.min() < 0 or organ.link_pairs.max() >= s):
         problems.append("link_pairs out of range")
+    diagonals = organ.link_diagonals
+    if diagonals is not None:
+        if diagonals.shape != (l_count,) or diagonals.dtype != np.int64:
+            problems.append(
+                f"link_diagonals is {diagonals.dtype} {diagonals.shape}, expected int64 ({l_count},)"
+            )
+        elif diagonals.size and (diagonals.min() < -1 or diagonals.max() >= DIAGONAL_CHOICES):
+            problems.append(f"link_diagonals out of range (-1 to {DIAGONAL_CHOICES - 1})")
     return problems

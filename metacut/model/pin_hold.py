@@ -71,7 +71,7 @@ def points_hold(model: BodyModel, points: np.ndarray) -> Hold:
     )
 
 
-def region_hold(model: BodyModel, region: Region) -> Hold:
+def region_hold(model: BodyModel, region: Region, cache: dict | None = None) -> Hold:
     """What a hard pin on ``region`` holds: the points in it exactly, and the free points of
     every sphere whose material reaches into it through that held material.
 
@@ -79,13 +79,14 @@ def region_hold(model: BodyModel, region: Region) -> Hold:
     attaches each free point ``p`` to its rest position with ``k_p = c 15 mu V_e / l^2 /
     (1 - f)``: ``V_e = H / (2 n)`` (half of a link's volume comes from each end, as in the
     network), ``l = |X_p - X_H|``, ``f`` the fraction of that segment inside the region. Each
-    stands for the mass ``rho H / n``.
+    stands for the mass ``rho H / n``. ``cache`` keeps the held material between calls
+    (``metacut.geometry.regions.held_material``).
     """
     rest = model.point_rest_positions
     inside = region.contains(rest)
     sphere_points = model.sphere_points
     volumes, centroids = held_material(
-        region, rest[model.sphere_centre_points], model.sphere_rest_radii
+        region, rest[model.sphere_centre_points], model.sphere_rest_radii, cache
     )
     held_points = inside[sphere_points]
     free_counts = (~held_points).sum(axis=1)

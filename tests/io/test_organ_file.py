@@ -126,7 +126,7 @@ def test_header_json_layout(organ_path: Path) -> None:
 
     assert text == json.dumps(header, sort_keys=True, indent=2, ensure_ascii=False) + "\n"
     assert header["format"] == FORMAT_NAME == "metacut-organ"
-    assert header["format_version"] == FORMAT_VERSION == 2
+    assert header["format_version"] == FORMAT_VERSION == 3
     assert header["arrays"]["sphere_centers"] == {"dtype": "<f8", "shape": [5, 3]}
     assert header["arrays"]["big_endian"] == {"dtype": ">f4", "shape": [4]}
     assert header["arrays"]["scalar"] == {"dtype": "<f8", "shape": []}
@@ -290,8 +290,8 @@ READ_ERRORS = {
     "unlisted member": (_replace_member("extra.npy", b""), r"\['extra.npy'\] are not listed"),
     "other format": (_set_header("format", "gltf"), "format is 'gltf', not 'metacut-organ'"),
     "newer version": (
-        _set_header("format_version", 3),
-        "format_version 3 was written by a newer metacut .*; upgrade metacut",
+        _set_header("format_version", FORMAT_VERSION + 1),
+        f"format_version {FORMAT_VERSION + 1} was written by a newer metacut .*; upgrade metacut",
     ),
     "version zero": (_set_header("format_version", 0), "format_version 0 is not supported"),
     "version text": (_set_header("format_version", "1"), "format_version '1' is not supported"),

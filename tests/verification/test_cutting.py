@@ -155,9 +155,14 @@ def test_a_cut_organ_saves_and_loads_exactly(box: mc.Organ, tmp_path) -> None:
     path = tmp_path / "cut.organ"
     cut.save(path)
     again = mc.load_organ(path)
-    for name in ("sphere_centers", "sphere_radii", "sphere_masses", "link_pairs", "cut_triangles"):
+    names = ("sphere_centers", "sphere_radii", "sphere_masses", "link_pairs", "cut_triangles")
+    for name in (*names, "link_diagonals"):
         assert np.array_equal(getattr(again, name), getattr(cut, name))
+    assert (cut.link_diagonals == -1).any()  # the cut's new pairs, chosen when built
     resumed = mc.Simulation(again, gravity=(0.0, 0.0, 0.0))
+    # the same body: every point link, with its compliance, as the simulation cut it
+    assert np.array_equal(resumed.model.link_points, sim.model.link_points)
+    assert np.array_equal(resumed.model.link_compliances, sim.model.link_compliances)
     assert len(resumed.pieces()) == 2
     resumed.step(5)
     assert np.isfinite(resumed.state.point_positions).all()

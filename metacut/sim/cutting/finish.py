@@ -157,6 +157,7 @@ def finish_stroke(
         skin_sphere_indices=np.where(remapped < 0, 0, remapped),
         skin_weights=skin_weights,
         cut_triangles=sweep_triangles,
+        link_diagonals=_kept_diagonals(model.link_diagonals, organ.link_pairs, survivors, links),
     )
     vertices = np.flatnonzero(lost.any(axis=1) | _bound_across(cut, crosses))
     if vertices.size:
@@ -171,6 +172,26 @@ def finish_stroke(
         region, positions, velocities, survivors, centres_all, radii_all, new_spheres, donors
     )
     return Finished(cut, survivors, new_spheres, point_positions, point_velocities)
+
+
+def _kept_diagonals(
+    diagonals: np.ndarray, pairs: np.ndarray, survivors: np.ndarray, links: np.ndarray
+) -> np.ndarray:
+    """(L,) int64 diagonal choice of each link of the cut organ: a pair the cut left keeps
+    its own (``diagonals`` (L_old,) of the old ``pairs``), a new pair gets -1 (chosen when
+    the body is built)."""
+    count = max(int(survivors.max(initial=-1)) + 1, int(links.max(initial=-1)) + 1)
+    old = survivors[pairs]
+    kept = np.all(old >= 0, axis=1)
+    keys = old[kept, 0] * count + old[kept, 1]
+    order = np.argsort(keys)
+    keys, choices = keys[order], diagonals[kept][order]
+    wanted = links[:, 0] * count + links[:, 1]
+    at = np.minimum(np.searchsorted(keys, wanted), max(len(keys) - 1, 0))
+    found = (keys[at] == wanted) if len(keys) else np.zeros(len(links), dtype=bool)
+    result = np.full(len(links), -1, dtype=np.int64)
+    result[found] = choices[at[found]]
+    return result
 
 
 def _fit_extent(

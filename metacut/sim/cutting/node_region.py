@@ -127,6 +127,15 @@ class NodeRegion:
         self.lost_neighbors = np.zeros(capacity, dtype=bool)
         self.lumps = np.zeros(capacity, dtype=bool)
         self.cluster_excluded = np.zeros(len(model.cluster_points), dtype=bool)
+        self._cluster_owner = np.repeat(np.arange(spheres), np.diff(model.cluster_offsets))
+        #: sorted keys ``a S + b`` (both orders) of sphere pairs with a cut link
+        self._cut_pair_keys = np.zeros(0, dtype=np.int64)
+        link_spheres = model.point_spheres[ends]
+        order = np.argsort(link_spheres.ravel(), kind="stable")
+        self._sphere_links = np.repeat(np.arange(len(ends)), 2)[order]
+        self._sphere_link_offsets = np.searchsorted(
+            link_spheres.ravel()[order], np.arange(spheres + 1)
+        )
         self.used = 0
         self.merged = 0
 
@@ -137,6 +146,15 @@ class NodeRegion:
 
     def full(self, wanted: int) -> bool:
         return self.used + wanted > self.capacity
+
+    def live_counts(self) -> tuple[int, int, int]:
+        """Points, links and node slots in use so far: slots fill in order, so everything
+        after these counts is unused (no mass, no link, no neighbour)."""
+        return (
+            self.sphere_point_count + self.used,
+            self.coupling_base + self.used * COUPLING_SLOTS,
+            self.used,
+        )
 
     # ----------------------------------------------------------------------------- per frame
     def advance(
@@ -307,25 +325,40 @@ class NodeRegion:
             model.volume_compliances[spheres] = np.where(
                 kept > 0.0, self.base_volume_compliances[spheres] / kept, np.inf
             )
-        point_kept = np.ones(model.point_count)
         all_kept = np.where(self.dead, 0.0, 1.0 - self.taken / self.sphere_masses)
-        sphere_of = model.point_spheres
+        touched = self._links_touching(spheres)
+        ends = model.link_points[touched]
+        kept_ends = np.ones(ends.shape)
+        sphere_of = model.point_spheres[ends]
         on_sphere = sphere_of >= 0
-        point_kept[on_sphere] = all_kept[sphere_of[on_sphere]]
-        ends = model.link_points
-        scale = np.minimum(point_kept[ends[:, 0]], point_kept[ends[:, 1]])
-        touched = np.isin(sphere_of[ends[:, 0]], spheres) | np.isin(sphere_of[ends[:, 1]], spheres)
+        kept_ends[on_sphere] = all_kept[sphere_of[on_sphere]]
+        scale = kept_ends.min(axis=1)
         for array, base in zip(self.link_arrays, self.base_link_compliances, strict=True):
-            value = np.full(int(touched.sum()), np.inf)
-            np.divide(base[touched], scale[touched], out=value, where=scale[touched] > 0.0)
+            value = np.full(len(touched), np.inf)
+            np.divide(base[touched], scale, out=value, where=scale > 0.0)
             array[touched] = np.where(self.link_cut[touched], np.inf, value)
+
+    def _links_touching(self, spheres: np.ndarray) -> np.ndarray:
+        """(M,) int64 links (sphere links and live couplings) with an end on ``spheres``."""
+        model = self.model
+        starts = self._sphere_link_offsets[spheres]
+        counts = self._sphere_link_offsets[spheres + 1] - starts
+        own = np.unique(self._sphere_links[_ranges(starts, counts)])
+        live = np.arange(self.coupling_base, self.coupling_base + self.used * COUPLING_SLOTS)
+        on = np.zeros(model.sphere_count + 1, dtype=bool)  # the last entry stands for -1
+        on[spheres] = True
+        ends = model.point_spheres[model.link_points[live]]
+        return np.concatenate([own, live[on[ends].any(axis=1)]])
 
     def _kill(self, spheres: np.ndarray) -> None:
         """Spheres that gave all their material: their points follow the nodes."""
         model = self.model
         model.laplacian_compliances[spheres] = np.inf
         model.volume_compliances[spheres] = np.inf
-        self._exclude_from_clusters()
+        offsets = model.sphere_neighbor_offsets
+        starts = offsets[spheres]
+        around = model.sphere_neighbor_indices[_ranges(starts, offsets[spheres + 1] - starts)]
+        self._exclude_from_clusters(np.concatenate([spheres, around]))
         points = model.sphere_points[spheres].ravel()
         self.follower_points = np.concatenate([self.follower_points, points])
         nodes = np.full((len(points), FOLLOWER_SLOTS), -1, dtype=np.int64)
@@ -337,18 +370,23 @@ class NodeRegion:
             nodes[:, :k] = active[np.asarray(nearest).reshape(len(points), k)]
         self.follower_nodes = np.concatenate([self.follower_nodes, nodes])
 
-    def _exclude_from_clusters(self) -> None:
-        """Recompute the cluster shapes of spheres next to dead or cut-off members, with those
-        members at zero weight (their rest determinant stays 1)."""
+    def _exclude_from_clusters(self, owners: np.ndarray) -> None:
+        """Recompute the cluster shapes of ``owners`` (spheres next to newly dead or cut-off
+        members) with those members at zero weight (their rest determinant stays 1)."""
         model = self.model
+        owners = np.unique(owners)
         offsets = model.cluster_offsets
         members = model.cluster_points
-        sphere_of = model.point_spheres[members]
-        owner = np.repeat(np.arange(model.sphere_count), np.diff(offsets))
+        entries = _ranges(offsets[owners], offsets[owners + 1] - offsets[owners])
+        owner = self._cluster_owner[entries]
+        sphere_of = model.point_spheres[members[entries]]
         excluded = self.dead[sphere_of] & (sphere_of != owner)
-        excluded |= self._cut_pairs(owner, sphere_of)
-        affected = np.unique(owner[excluded != self.cluster_excluded])
-        self.cluster_excluded = excluded
+        if self._cut_pair_keys.size:
+            keys = owner * model.sphere_count + sphere_of
+            excluded |= np.isin(keys, self._cut_pair_keys) & (owner != sphere_of)
+        affected = np.unique(owner[excluded != self.cluster_excluded[entries]])
+        self.cluster_excluded[entries] = excluded
+        excluded = self.cluster_excluded
         rest = model.point_rest_positions
         masses = model.point_masses
         for sphere in affected:
@@ -366,17 +404,15 @@ class NodeRegion:
             model.cluster_shape[lo:hi] = weight[:, None] * np.linalg.solve(moment, offset.T).T
             model.laplacian_compliances[sphere] = np.inf
 
-    def _cut_pairs(self, owner: np.ndarray, other: np.ndarray) -> np.ndarray:
-        """(C,) bool cluster members whose sphere pair with the cluster's owner has a cut link."""
-        model = self.model
-        if not self.link_cut.any():
-            return np.zeros(len(owner), dtype=bool)
-        ends = model.link_points[self.link_cut]
-        a = model.point_spheres[ends[:, 0]]
-        b = model.point_spheres[ends[:, 1]]
-        count = model.sphere_count
-        keys = np.unique(np.concatenate([a * count + b, b * count + a]))
-        return np.isin(owner * count + other, keys) & (owner != other)
+    def _add_cut_pairs(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Record the sphere pairs (a[i], b[i]) of newly cut links; returns their spheres."""
+        pair = (a >= 0) & (b >= 0) & (a != b)
+        a, b = a[pair], b[pair]
+        count = self.model.sphere_count
+        self._cut_pair_keys = np.union1d(
+            self._cut_pair_keys, np.concatenate([a * count + b, b * count + a])
+        )
+        return np.concatenate([a, b])
 
     def _rebuild_rows(self, slots: np.ndarray) -> np.ndarray:
         """Neighbour rows of ``slots`` from scratch: the active nodes on adjacent lattice sites
@@ -497,7 +533,7 @@ class NodeRegion:
                 self.crossed[inner] = True
                 model.volume_compliances[inner] = np.inf
                 model.laplacian_compliances[inner] = np.inf
-                self._exclude_from_clusters()
+                self._exclude_from_clusters(self._add_cut_pairs(a, b))
         active = np.flatnonzero(self.node_active)
         if active.size:
             rows = self.neighbors[active]
@@ -591,3 +627,13 @@ class NodeRegion:
         row[:] = -1
         self.merged += 1
         return changed
+
+
+def _ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """(sum counts,) int64: ``starts[i] .. starts[i] + counts[i] - 1`` one after another."""
+    counts = np.asarray(counts, dtype=np.int64)
+    total = int(counts.sum())
+    if total == 0:
+        return np.zeros(0, dtype=np.int64)
+    first = np.cumsum(counts) - counts
+    return np.repeat(np.asarray(starts, dtype=np.int64) - first, counts) + np.arange(total)

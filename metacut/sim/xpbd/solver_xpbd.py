@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from metacut.errors import SimulationError
@@ -81,6 +83,8 @@ class SolverXPBD:
         self._body = self._body_arrays(model)
         kernels.rest_measures(model.point_rest_positions, self._body)
         self._nodes = empty_nodes()
+        # () -> (live points, live links, live node slots) while a cut's slots fill in
+        self._live: Callable[[], tuple[int, int, int]] | None = None
         self._work = WorkArrays(
             w=np.empty(points),
             x_prev=np.empty((points, 3)),
@@ -177,6 +181,7 @@ class SolverXPBD:
         shared: the region's edits reach the kernels without a copy)."""
         material = self.model.material
         kv = material.shear_modulus
+        self._live = region.live_counts
         self._nodes = NodeArrays(
             rest_positions=self.model.point_rest_positions,
             node_points=region.node_points,
@@ -230,12 +235,18 @@ class SolverXPBD:
             state_out.tool_forces = np.zeros((tools, 3))
             state_out.tool_torques = np.zeros((tools, 3))
         material = self.model.material
+        body, nodes, work = self._body, self._nodes, self._work
+        state_arrays, control_arrays = _state_arrays(state_out), self._control_arrays(control)
+        if self._live is not None:
+            body, nodes, state_arrays, control_arrays, work = _live_prefix(
+                self._live(), body, nodes, state_arrays, control_arrays, work
+            )
         kernels.advance_frame(
-            self._body,
-            self._nodes,
-            _state_arrays(state_out),
-            self._control_arrays(control),
-            self._work,
+            body,
+            nodes,
+            state_arrays,
+            control_arrays,
+            work,
             Settings(
                 dt=float(dt),
                 substeps=int(self.substeps),
@@ -355,3 +366,59 @@ def _neighbor_spans(model: BodyModel, positions: np.ndarray) -> np.ndarray:
     owner = np.repeat(np.arange(model.sphere_count), np.diff(offsets))
     lengths = np.linalg.norm(centres[model.sphere_neighbor_indices] - centres[owner], axis=1)
     return np.bincount(owner, weights=lengths, minlength=model.sphere_count)
+
+
+def _live_prefix(
+    live: tuple[int, int, int],
+    body: BodyArrays,
+    nodes: NodeArrays,
+    state: StateArrays,
+    control: ControlArrays,
+    work: WorkArrays,
+) -> tuple[BodyArrays, NodeArrays, StateArrays, ControlArrays, WorkArrays]:
+    """The bundles cut to their live prefix: the first ``points`` points, ``links`` links (the
+    last link group ends there) and ``slots`` node slots. A cut reserves slots for every node
+    it may make and fills them in order, so the kernels skip the unused tail (views, no
+    copies; an unused slot has no mass, no link and no neighbour)."""
+    points, links, slots = live
+    offsets = body.link_part_offsets.copy()
+    offsets[-1] = links
+    body = body._replace(
+        point_inv_masses=body.point_inv_masses[:points],
+        point_masses=body.point_masses[:points],
+        point_radii=body.point_radii[:points],
+        point_shells=body.point_shells[:points],
+        link_points=body.link_points[:links],
+        link_rest_lengths=body.link_rest_lengths[:links],
+        link_compliances=body.link_compliances[:links],
+        link_part_offsets=offsets,
+    )
+    nodes = nodes._replace(
+        rest_positions=nodes.rest_positions[:points],
+        node_points=nodes.node_points[:slots],
+        node_active=nodes.node_active[:slots],
+        neighbors=nodes.neighbors[:slots],
+        shape=nodes.shape[:slots],
+        self_shape=nodes.self_shape[:slots],
+        rest_gradient=nodes.rest_gradient[:slots],
+        residual_weight=nodes.residual_weight[:slots],
+        volumes=nodes.volumes[:slots],
+        multipliers=nodes.multipliers[:slots],
+        residual_multipliers=nodes.residual_multipliers[:slots],
+    )
+    state = state._replace(
+        point_positions=state.point_positions[:points],
+        point_velocities=state.point_velocities[:points],
+    )
+    if control.point_forces.shape[0]:
+        control = control._replace(point_forces=control.point_forces[:points])
+    work = work._replace(
+        w=work.w[:points],
+        x_prev=work.x_prev[:points],
+        gradient=work.gradient[:points],
+        contact_tools=work.contact_tools[:points],
+        contact_normals=work.contact_normals[:points],
+        contact_depths=work.contact_depths[:points],
+        link_work=work.link_work[:links],
+    )
+    return body, nodes, state, control, work
