@@ -35,6 +35,50 @@ BAND_SPACINGS = 2.0
 TOUGHNESS = 150.0
 
 
+#: Whether this process has cut once (:func:`warm_up_cutting`).
+_warmed_up = False
+
+
+def warm_up_cutting() -> None:
+    """Cut a small box through once per process, so that numba loads every compiled kernel a
+    stroke uses now rather than during the first real stroke: each costs 5-30 ms on first use
+    (about 100 ms at the first frame and 100 ms at the first lift on the SOFA liver bench),
+    which would show as a hitch under the surgeon's hand. Takes about 1.5 s, once."""
+    global _warmed_up
+    if _warmed_up:
+        return
+    _warmed_up = True
+    import trimesh
+
+    from metacut.geometry.regions import Box
+    from metacut.io.surface_mesh import SurfaceMesh
+    from metacut.model.builder import build_organ
+    from metacut.simulation import Simulation
+
+    mesh = trimesh.creation.box(extents=[0.04, 0.02, 0.02]).subdivide()
+    surface = SurfaceMesh(
+        vertices=np.asarray(mesh.vertices, dtype=np.float64),
+        faces=np.asarray(mesh.faces, dtype=np.int64),
+        name="warm-up box",
+    )
+    sim = Simulation(
+        build_organ(surface, spheres=12, seed=1, quiet=True),
+        gravity=(0.0, 0.0, 0.0),
+        node_spacing=0.004,
+    )
+    sim.pin(region=Box([-1.0, -1.0, -1.0], [-0.015, 1.0, 1.0]))
+    scalpel = sim.add_scalpel(length=0.05)
+    start = np.array([0.001, -0.03, -0.02])
+    scalpel.move_to(start)
+    sim.step()
+    scalpel.press()
+    for frame in range(4):
+        scalpel.move_to(start + np.array([0.0, 0.0, 0.01 * (frame + 1)]))
+        sim.step()
+    scalpel.lift()
+    sim.step()
+
+
 def blade_polyline(position: np.ndarray, rotation: np.ndarray, length: float) -> np.ndarray:
     """(BLADE_SEGMENTS + 1, 3) samples of the blade from its tip along the tool's +y, m."""
     t = np.linspace(0.0, length, BLADE_SEGMENTS + 1)

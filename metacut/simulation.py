@@ -25,7 +25,14 @@ from metacut.model.material import Material
 from metacut.model.organ import Organ
 from metacut.model.pin_hold import Hold, attachment_compliances, points_hold, region_hold
 from metacut.model.state import BodyState, rest_state
-from metacut.scalpel import TOUGHNESS, Stroke, begin_stroke, blade_polyline, end_stroke
+from metacut.scalpel import (
+    TOUGHNESS,
+    Stroke,
+    begin_stroke,
+    blade_polyline,
+    end_stroke,
+    warm_up_cutting,
+)
 from metacut.sim.cutting.cutter import Cutter
 from metacut.sim.cutting.finish import Finished, cut_link_mask
 from metacut.sim.cutting.pieces import Piece, body_pieces
@@ -599,6 +606,9 @@ class Simulation:
         sets the cutting resistance ``toughness x depth`` it feels (docs/cutting.md)."""
         length = _positive("scalpel length", length, "m")
         toughness = _positive("scalpel toughness", toughness, "J/m^2", allow_zero=True)
+        warm_up_cutting()
+        if self._surface_query is None:  # the skin rebinding at a stroke's end needs it
+            self._surface_query = SurfaceQuery(self._rest_vertices, self._faces)
         tool = Scalpel(self, len(self.tools), length, toughness)
         self._add_tool(tool, position, 0.0, length, 0.0)
         return tool

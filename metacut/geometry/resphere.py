@@ -314,6 +314,57 @@ def _away_direction(boundary, x, rho):
 
 
 @njit(cache=True)
+def _near_triangles(tri, lower, upper):
+    """(T,) bool triangles (T, 3, 3) whose bounding box meets the box ``lower``..``upper``."""
+    near = np.zeros(tri.shape[0], dtype=np.bool_)
+    for t in range(tri.shape[0]):
+        inside = True
+        for d in range(3):
+            low = min(tri[t, 0, d], tri[t, 1, d], tri[t, 2, d])
+            high = max(tri[t, 0, d], tri[t, 1, d], tri[t, 2, d])
+            if low > upper[d] or high < lower[d]:
+                inside = False
+        near[t] = inside
+    return near
+
+
+@njit(cache=True)
+def _lattice_samples(tri, counts):
+    """Samples of each triangle (T, 3, 3) on its barycentric lattice: ``(a / k1, b / k3)``
+    along the edges from corner 0 (``a / k1 + b / k3 <= 1``), plus the inner samples of the
+    third edge (``k2`` steps), with ``counts`` (T, 3) int64 ``(k1, k2, k3)``. Returns (K, 3)
+    points, m, and (K,) int64 the triangle of each."""
+    total = 0
+    for t in range(tri.shape[0]):
+        k1, k2, k3 = counts[t, 0], counts[t, 1], counts[t, 2]
+        for a in range(k1 + 1):
+            for b in range(k3 + 1):
+                if a / k1 + b / k3 <= 1.0 + 1e-12:
+                    total += 1
+        total += k2 - 1
+    points = np.empty((total, 3))
+    owner = np.empty(total, dtype=np.int64)
+    n = 0
+    for t in range(tri.shape[0]):
+        k1, k2, k3 = counts[t, 0], counts[t, 1], counts[t, 2]
+        for a in range(k1 + 1 + k2 - 1):
+            for b in range(k3 + 1 if a <= k1 else 1):
+                if a <= k1:
+                    u, v = a / k1, b / k3
+                    if u + v > 1.0 + 1e-12:
+                        continue
+                else:
+                    v = (a - k1) / k2
+                    u = 1.0 - v
+                w = 1.0 - (u + v)
+                for d in range(3):
+                    points[n, d] = w * tri[t, 0, d] + u * tri[t, 1, d] + v * tri[t, 2, d]
+                owner[n] = t
+                n += 1
+    return points, owner
+
+
+@njit(cache=True)
 def _toward_nodes(nodes, points, reach, out):
     """Unit mean direction from each point to the nodes within ``reach`` (zero if none)."""
     for a in range(points.shape[0]):
@@ -676,11 +727,7 @@ def boundary_samples_from_triangles(
     if len(tri) == 0 or len(xyz) == 0:
         return empty
     # only triangles whose bounding box comes within reach of the group's can give samples
-    near = np.all(
-        (tri.min(axis=1) <= xyz.max(axis=0) + reach) & (tri.max(axis=1) >= xyz.min(axis=0) - reach),
-        axis=1,
-    )
-    tri = tri[near]
+    tri = tri[_near_triangles(tri, xyz.min(axis=0) - reach, xyz.max(axis=0) + reach)]
     if len(tri) == 0:
         return empty
     normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
@@ -694,18 +741,8 @@ def boundary_samples_from_triangles(
     tri = tri[np.arange(len(tri))[:, None], (corner[:, None] + np.arange(3)) % 3]
     counts = np.maximum(np.ceil(np.linalg.norm(tri - np.roll(tri, -1, axis=1), axis=2) / step), 1)
     counts = counts.astype(np.int64)  # (T, 3): steps along edges 01, 12, 20
-    points, normals = [], []
-    for k1, k2, k3 in np.unique(counts, axis=0):
-        a, b = np.meshgrid(np.arange(k1 + 1) / k1, np.arange(k3 + 1) / k3, indexing="ij")
-        inner = np.column_stack([a.ravel(), b.ravel()])
-        inner = inner[inner.sum(axis=1) <= 1.0 + 1e-12]
-        edge = np.arange(1, k2) / k2
-        inner = np.vstack([inner, np.column_stack([1.0 - edge, edge])])
-        weights = np.column_stack([1.0 - inner.sum(axis=1), inner])
-        group = np.all(counts == (k1, k2, k3), axis=1)
-        points.append(np.einsum("sc,tcd->tsd", weights, tri[group]).reshape(-1, 3))
-        normals.append(np.repeat(normal[group], len(weights), axis=0))
-    points, normals = np.vstack(points), np.vstack(normals)
+    points, owner = _lattice_samples(np.ascontiguousarray(tri), np.ascontiguousarray(counts))
+    normals = normal[owner]
     toward = np.zeros_like(points)
     _toward_nodes(_point_grid(xyz, spacing), points, reach, toward)
     close = np.any(toward != 0.0, axis=1)
