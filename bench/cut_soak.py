@@ -16,6 +16,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
+from collections import Counter
 
 import numpy as np
 
@@ -63,22 +65,34 @@ def main(argv: list[str] | None = None) -> int:
     sim = mc.Simulation(organ, gravity=(0.0, 0.0, 0.0))
     sim.add_scalpel()
     faults, drift, peak, times = 0, 0.0, 0, []
-    for _ in range(args.strokes):
+    kinds: Counter[str] = Counter()
+    for number in range(args.strokes):
         try:
             stroke_times, stroke_peak = _stroke(sim, rng)
-        except (mc.SimulationError, ValueError, FloatingPointError):
+        except Exception as error:  # every kind counts as a fault, and the soak goes on
             faults += 1
+            kinds[f"{type(error).__name__}: {str(error)[:80]}"] += 1
             sim = mc.Simulation(sim.organ, gravity=(0.0, 0.0, 0.0))
             sim.add_scalpel()
             continue
+        finally:
+            if (number + 1) % 10 == 0:
+                print(
+                    f"stroke {number + 1}/{args.strokes}: {faults} faults, "
+                    f"{sim.model.sphere_count} spheres",
+                    file=sys.stderr,
+                    flush=True,
+                )
         if not np.isfinite(sim.state.point_positions).all():
             faults += 1
+            kinds["non-finite state"] += 1
         times += stroke_times
         peak = max(peak, stroke_peak)
         drift = max(drift, abs(float(sim.model.point_masses.sum()) - mass) / mass)
     result = {
         "strokes": args.strokes,
         "faults": faults,
+        "fault_kinds": dict(kinds),
         "mass_drift_rel": drift,
         "peak_nodes": peak,
         "spheres_after": sim.model.sphere_count,

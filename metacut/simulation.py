@@ -52,13 +52,13 @@ SPEED_LIMIT = 50.0
 
 
 def _vector(name: str, value: Sequence[float] | np.ndarray) -> np.ndarray:
-    message = f"{name} must be 3 finite numbers, got {value!r}"
     try:
         array = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise SimulationError(message) from None
-    if array.shape != (3,) or not np.isfinite(array).all():
-        raise SimulationError(message)
+        array = None
+    if array is None or array.shape != (3,) or not np.isfinite(array).all():
+        # the message is made only on failure (an array's repr costs ~1 ms a frame)
+        raise SimulationError(f"{name} must be 3 finite numbers, got {value!r}")
     return array
 
 
