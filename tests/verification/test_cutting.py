@@ -176,39 +176,85 @@ def small_liver() -> mc.Organ:
     return mc.default_organ(spheres=150)
 
 
+STROKE = st.fixed_dictionaries(
+    {
+        "heading": st.floats(0.0, 2.0 * np.pi),
+        "bend": st.floats(-3.0, 3.0),  # turn over the stroke, rad: curved paths
+        "tilt": st.floats(-0.6, 0.6),
+        "depth": st.floats(0.01, 0.08),
+        "travel": st.floats(0.02, 0.2),
+        "frames": st.integers(3, 12),  # speed: the same travel over fewer frames is faster
+    }
+)
+
+
+def _random_stroke(
+    sim: mc.Simulation, scalpel: mc.Scalpel, tip: np.ndarray, stroke: dict
+) -> np.ndarray:
+    """One stroke from ``tip`` along a circular arc; returns the blade tip per frame."""
+    scalpel.length = stroke["depth"]
+    frames, tilt = stroke["frames"], stroke["tilt"]
+    tips = []
+    for frame in range(frames + 1):
+        t = frame / frames
+        heading = stroke["heading"] + stroke["bend"] * t
+        direction = np.array([np.cos(heading), 0.0, np.sin(heading)])
+        if abs(stroke["bend"]) > 1e-9:
+            arc = stroke["travel"] / stroke["bend"]
+            offset = arc * np.array(
+                [
+                    np.sin(heading) - np.sin(stroke["heading"]),
+                    0.0,
+                    np.cos(stroke["heading"]) - np.cos(heading),
+                ]
+            )
+        else:
+            offset = stroke["travel"] * t * direction
+        axis = np.array([np.sin(tilt) * -direction[2], np.cos(tilt), np.sin(tilt) * direction[0]])
+        rotation = np.column_stack([np.cross(axis, -direction), axis, -direction])
+        tips.append(tip + offset)
+        scalpel.move_to(tips[-1], rotation)
+        sim.step()
+        if frame == 0:
+            scalpel.press()
+    scalpel.lift()
+    return np.array(tips)
+
+
 @settings(
-    max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+    max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
 @given(
     start=st.tuples(*[st.floats(-1.0, 1.0)] * 3),
-    heading=st.floats(0.0, 2.0 * np.pi),
-    tilt=st.floats(-0.6, 0.6),
-    depth=st.floats(0.01, 0.08),
-    travel=st.floats(0.02, 0.2),
-    frames=st.integers(4, 12),
+    first=STROKE,
+    second=STROKE,
+    cross_at=st.floats(0.0, 1.0),
 )
 def test_random_strokes_conserve_mass_and_never_fail(
-    small_liver: mc.Organ, start, heading, tilt, depth, travel, frames
+    small_liver: mc.Organ, start, first, second, cross_at
 ) -> None:
-    sim = mc.Simulation(small_liver)
+    """200 random strokes in all (100 examples of two): curved, tilted, of any depth and
+    speed, the second through a point of the first's path (it crosses or runs along the cut).
+    No gravity: the pieces stay where they are, and a fast point is an explosion."""
+    sim = mc.Simulation(small_liver, gravity=(0.0, 0.0, 0.0))
     rest = sim.model.point_rest_positions
     low, high = rest.min(axis=0), rest.max(axis=0)
     centre, half = 0.5 * (low + high), 0.5 * (high - low)
     tip = centre + np.asarray(start) * half
-    direction = np.array([np.cos(heading), 0.0, np.sin(heading)])
-    axis = np.array([np.sin(tilt) * -direction[2], np.cos(tilt), np.sin(tilt) * direction[0]])
-    edge = -direction
-    rotation = np.column_stack([np.cross(axis, edge), axis, edge])
-    scalpel = sim.add_scalpel(length=depth)
-    scalpel.move_to(tip, rotation)
-    sim.step()
-    scalpel.press()
-    for frame in range(frames):
-        scalpel.move_to(tip + direction * travel * (frame + 1) / frames, rotation)
-        sim.step()
-    scalpel.lift()
-    sim.step(10)
+    scalpel = sim.add_scalpel()
     mass = small_liver.sphere_masses.sum()
+    tips = _random_stroke(sim, scalpel, tip, first)
+    _check_after_stroke(sim, mass)
+    # halfway along its own path the second stroke meets the first's
+    heading = np.array([np.cos(second["heading"]), 0.0, np.sin(second["heading"])])
+    tip = tips[round(cross_at * (len(tips) - 1))] - 0.5 * second["travel"] * heading
+    _random_stroke(sim, scalpel, tip, second)
+    _check_after_stroke(sim, mass)
+
+
+def _check_after_stroke(sim: mc.Simulation, mass: float) -> None:
+    sim.step(5)
     assert abs(sim.model.point_masses.sum() - mass) <= 1e-12 * mass
     assert np.isfinite(sim.state.point_positions).all()
+    assert np.abs(sim.state.point_velocities).max() < 1.0  # m/s: no explosion
     assert sim._stroke is None and sim.model.point_count == 5 * sim.model.sphere_count
