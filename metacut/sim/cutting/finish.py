@@ -289,10 +289,15 @@ def _boundary(
     sweep_triangles: np.ndarray,
     s: float,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Boundary samples of one node group and their inward normals."""
+    """Boundary samples of one node group and their inward normals: the organ's surface and
+    the swept surfaces near it. The interface with the old spheres around the group is left
+    out (the new balls may grow into them, as spheres overlap anyway), unless nothing else
+    bounds the group: with it the group is a thin shell and its balls are small (the first
+    stroke of bench/cut_soak.py re-sphered 2 587 nodes into 433 spheres with it, 245 without;
+    SOFA liver bench 500 -> 598 spheres with it, 563 without)."""
     rest = region.model.point_rest_positions
     nodes = rest[region.node_points[slots]]
-    parts = [resphere.boundary_samples_from_nodes(nodes, s)[:2]]
+    parts = []
     for triangles in (surface_triangles, sweep_triangles):
         if len(triangles):
             parts.append(
@@ -300,6 +305,8 @@ def _boundary(
                     triangles, nodes, s, sample_spacing=0.5 * s, max_distance=2.0 * s
                 )
             )
+    if sum(len(p[0]) for p in parts) == 0:
+        parts.append(resphere.boundary_samples_from_nodes(nodes, s)[:2])
     points = np.concatenate([p[0] for p in parts])
     normals = np.concatenate([p[1] for p in parts])
     return points, normals
