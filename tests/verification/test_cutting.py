@@ -91,12 +91,9 @@ def test_a_piece_pinned_nowhere_falls_onto_the_table(box: mc.Organ) -> None:
             assert lowest < table + 0.015  # lies on the table (sphere radii above it)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="open: a through-cut of an organ that sags while it is cut leaves the two sides "
-    "linked after the stroke (docs/cutting.md, Known gaps)",
-)
 def test_a_through_cut_of_a_hanging_organ_separates_it(box: mc.Organ) -> None:
+    """The box hangs from one end and swings down while it is cut (its far end ~15 cm low):
+    the blade maps to rest through the nodes' rotations, so the cut still goes through."""
     sim = mc.Simulation(box)
     sim.pin(region=mc.Box((-1.0, -1.0, -1.0), (0.02, 1.0, 1.0)))
     _through_cut(sim)

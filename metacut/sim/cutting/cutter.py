@@ -78,7 +78,10 @@ class Cutter:
         region: NodeRegion | None,
     ) -> np.ndarray:
         """(B, 3) world blade samples mapped to rest coordinates through the local frames of
-        the nearest living sphere centres and nodes (inverse-distance blend)."""
+        the nearest living sphere centres and nodes (inverse-distance blend). A sphere's frame
+        is its rotation; a node's is the rotation of its MLS deformation gradient: an organ
+        that swings while it is cut turns its nodes too (with the identity, a box sagging 15 cm
+        mapped a plane cut to rest x from 2.7 to 7.3 cm and stayed in one piece)."""
         alive = np.ones(model.sphere_count, dtype=bool) if region is None else ~region.dead
         spheres = np.flatnonzero(alive)
         centres = model.sphere_points[spheres, 0]
@@ -99,6 +102,12 @@ class Cutter:
         nearest = np.asarray(nearest).reshape(len(blade), k)
         weight = 1.0 / np.maximum(distance, 1e-9) ** 2
         weight /= weight.sum(axis=1, keepdims=True)
+        if region is not None and region.node_count:
+            first_node = len(spheres)
+            used = np.unique(nearest[nearest >= first_node])
+            if used.size:
+                slots = np.flatnonzero(region.node_active)[used - first_node]
+                frame[used] = _rotations(region.deformation_gradients(positions, slots))
         local = np.einsum("bkji,bkj->bki", frame[nearest], blade[:, None, :] - x[nearest])
         return np.einsum("bk,bki->bi", weight, rest[nearest] + local)
 
@@ -109,3 +118,13 @@ class Cutter:
         ok = np.all((keys >= 0) & (keys < shape), axis=1)
         flat = np.ravel_multi_index(keys[ok].T, self.lattice_shape) if ok.any() else []
         return float(np.count_nonzero(self.lattice_inside[flat])) / len(blade_rest)
+
+
+def _rotations(gradients: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations of the polar decompositions of (N, 3, 3) deformation gradients
+    (the identity where one is degenerate or inverted)."""
+    u, sigma, vt = np.linalg.svd(gradients)
+    rotations = u @ vt
+    bad = (np.linalg.det(rotations) <= 0.0) | (sigma[:, -1] <= 1e-6 * sigma[:, 0])
+    rotations[bad] = np.eye(3)
+    return rotations
