@@ -35,6 +35,10 @@ BAND_SPACINGS = 2.0
 TOUGHNESS = 150.0
 
 
+#: Most nodes a stroke holds: past it, the nodes turn back into spheres and the stroke goes on
+#: from the blade's pose (:func:`renew_if_full`), so a long dissection keeps a bounded region.
+MAX_STROKE_NODES = 3000
+
 #: Whether this process has cut once (:func:`warm_up_cutting`).
 _warmed_up = False
 
@@ -210,9 +214,10 @@ def end_stroke(sim: Simulation, stroke: Stroke) -> float:
     rest = model.point_rest_positions
     centres = np.repeat(model.sphere_points[:, :1], 4, axis=1).ravel()
     extents = model.sphere_points[:, 1:].ravel()
-    # Spheres whose own points lie across a cut (the blade went through their ball).
+    # Spheres whose own points lie across a cut (the blade went through their ball), held
+    # ones too: the stroke is over, and graspers re-close on the cut organ.
     across = stroke.cutter.crosses(rest[centres], rest[extents]).reshape(-1, 4).any(axis=1)
-    crossed = np.flatnonzero((region.crossed | across) & ~region.dead & ~region.frozen)
+    crossed = np.flatnonzero((region.crossed | across) & ~region.dead)
     if crossed.size:
         region.absorb(
             crossed, state.point_positions, state.point_velocities, state.sphere_rotations
@@ -232,3 +237,14 @@ def end_stroke(sim: Simulation, stroke: Stroke) -> float:
     if not np.isfinite(sim.state.point_positions).all():
         raise SimulationError("the cut organ's new state is not finite")
     return time.perf_counter() - start
+
+
+def renew_if_full(sim: Simulation, stroke: Stroke) -> bool:
+    """End ``stroke`` and start the next one at the same blade pose when it holds more than
+    ``MAX_STROKE_NODES`` nodes (behind a long stroke, the tissue the blade has left goes back
+    to spheres). Returns whether it did."""
+    if stroke.region.node_count <= MAX_STROKE_NODES:
+        return False
+    sim._end_stroke(stroke.scalpel)
+    sim._begin_stroke(stroke.scalpel)
+    return True

@@ -31,6 +31,7 @@ from metacut.scalpel import (
     begin_stroke,
     blade_polyline,
     end_stroke,
+    renew_if_full,
     warm_up_cutting,
 )
 from metacut.sim.cutting.cutter import Cutter
@@ -870,8 +871,10 @@ class Simulation:
             moved = self.state.point_positions - self._backup.point_positions
             self.load_work += float(np.einsum("ij,ij->", forces, moved))
         self.frame += 1
+        renewed = stroke is not None and renew_if_full(self, stroke)
+        renewing = time.perf_counter() - done if renewed else 0.0
         self.timers = {
-            "instruments": 1e3 * (instruments - start),
+            "instruments": 1e3 * (instruments - start + renewing),
             "solver": 1e3 * (solved - instruments),
             "skinning": 1e3 * (done - solved),
         }

@@ -125,13 +125,9 @@ def test_the_blade_feels_the_cut_against_its_motion_while_grasped(grasped_cut) -
     assert (np.einsum("ij,ij->i", forces[cutting], velocities[cutting]) < 0.0).all()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="open: the blade passes through spheres the grasper holds (frozen: they give no "
-    "material to nodes, and end_stroke does not absorb them), so they straddle the cut and "
-    "their extent points beyond it are left with mass and no link: 3 lone points of 1.4-1.5 g",
-)
 def test_a_cut_through_grasped_material_leaves_no_lone_point(grasped_cut) -> None:
+    # The spheres the jaws hold and the blade crosses turn into nodes at the lift too (before,
+    # they straddled the cut: 3 one-point pieces of 1.4-1.5 g).
     assert min(grasped_cut.piece_spheres) > 0
 
 

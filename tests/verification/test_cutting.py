@@ -124,6 +124,39 @@ def test_an_incision_that_ends_inside_leaves_one_piece_and_stays_stable(box: mc.
     assert len(sim.pieces()) == 1
 
 
+def test_a_long_stroke_turns_the_nodes_behind_it_back_into_spheres(
+    box: mc.Organ, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With room for 150 nodes, a through-cut along the box's whole length renews its region
+    as it goes: the node count stays bounded, the cut goes through and mass is exact."""
+    monkeypatch.setattr("metacut.scalpel.MAX_STROKE_NODES", 150)
+    sim = mc.Simulation(box, gravity=(0.0, 0.0, 0.0))
+    scalpel = sim.add_scalpel(length=HEIGHT + 0.06)
+    # blade vertical, edge along +x, in the plane z = 0.0013 (not on a lattice plane)
+    rotation = np.column_stack([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+    start = np.array([-0.01, -0.5 * HEIGHT - 0.03, 0.0013])
+    scalpel.move_to(start, rotation)
+    sim.step()
+    scalpel.press()
+    counts = []
+    for frame in range(30):
+        scalpel.move_to(start + np.array([(LENGTH + 0.02) * (frame + 1) / 30, 0.0, 0.0]), rotation)
+        sim.step()
+        counts.append(sim._stroke.region.node_count)
+    scalpel.lift()
+    renewals = len(sim.stroke_seconds) - 1
+    assert renewals >= 2
+    assert max(counts) <= 150 + 200  # one frame's band at most past the bound
+    assert len(sim.pieces()) == 2
+    mass = box.sphere_masses.sum()
+    assert abs(sim.model.point_masses.sum() - mass) <= 1e-12 * mass
+    model = sim.model
+    rest = model.point_rest_positions
+    live = model.link_points[np.isfinite(model.link_compliances)]
+    side = rest[:, 2] >= 0.0013
+    assert np.count_nonzero(side[live[:, 0]] != side[live[:, 1]]) == 0
+
+
 def test_the_blade_feels_the_cut_against_its_motion(box: mc.Organ) -> None:
     sim = mc.Simulation(box, gravity=(0.0, 0.0, 0.0))
     scalpel = sim.add_scalpel(length=HEIGHT + 0.06, toughness=200.0)

@@ -131,10 +131,21 @@ def finish_stroke(
     radii_all[new_first:], straddling = _fit_extent(
         centres_all[new_first:], radii_all[new_first:], crosses
     )
-    centres_all, radii_all, masses_all = _merge_away(
-        centres_all, radii_all, masses_all, new_first, straddling, crosses
+    # an old sphere too small to own a lattice site is not absorbed when the blade crosses it
+    old_straddling = _straddling(centres_all[:new_first], radii_all[:new_first], crosses)
+    centres_all, radii_all, masses_all, kept = _merge_away(
+        centres_all,
+        radii_all,
+        masses_all,
+        new_first,
+        np.concatenate([old_straddling, straddling]),
+        crosses,
     )
-    new_spheres = np.arange(int(survivors_mask.sum()), len(radii_all), dtype=np.int64)
+    position = np.cumsum(kept) - 1
+    alive = survivors >= 0
+    survivors[alive] = np.where(kept[survivors[alive]], position[survivors[alive]], -1)
+    new_first = int(kept[:new_first].sum())
+    new_spheres = np.arange(new_first, len(radii_all), dtype=np.int64)
     links = _links(organ, region, survivors, centres_all, radii_all, new_spheres, crosses)
     offsets, neighbors = adjacency_csr(links, len(radii_all))
     shells = _shells(links, len(radii_all))
@@ -226,13 +237,13 @@ def _merge_away(
     new_first: int,
     straddling: np.ndarray,
     crosses: Callable[[np.ndarray, np.ndarray], np.ndarray],
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Drop the new spheres (from ``new_first`` on) that straddle a cut or coincide with an
-    earlier sphere, giving each one's mass to its nearest remaining sphere that it sees (no
-    cut between the centres), so total mass is unchanged."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Drop the spheres that straddle a cut (``straddling`` (S,) bool) and the new ones (from
+    ``new_first`` on) that coincide with an earlier sphere, giving each one's mass to its
+    nearest remaining sphere that it sees (no cut between the centres), so total mass is
+    unchanged. Returns the centres, radii and masses kept and (S,) bool which were."""
     count = len(radii)
-    keep = np.ones(count, dtype=bool)
-    keep[new_first:] = ~straddling
+    keep = ~straddling
     rounded = np.round(centres / 1e-7).astype(np.int64)
     _, first = np.unique(rounded, axis=0, return_index=True)
     duplicate = np.ones(count, dtype=bool)
@@ -241,7 +252,7 @@ def _merge_away(
     keep &= ~duplicate
     gone = np.flatnonzero(~keep)
     if gone.size == 0:
-        return centres, radii, masses
+        return centres, radii, masses, keep
     kept = np.flatnonzero(keep)
     k = min(LONELY_CANDIDATES, len(kept))
     _, near = cKDTree(centres[kept]).query(centres[gone], k=k)
@@ -251,7 +262,18 @@ def _merge_away(
     target = near[np.arange(len(gone)), np.argmax(~blocked, axis=1)]
     masses = masses.copy()
     np.add.at(masses, target, masses[gone])
-    return centres[keep], radii[keep], masses[keep]
+    return centres[keep], radii[keep], masses[keep], keep
+
+
+def _straddling(
+    centres: np.ndarray,
+    radii: np.ndarray,
+    crosses: Callable[[np.ndarray, np.ndarray], np.ndarray],
+) -> np.ndarray:
+    """(S,) bool spheres with an extent point across a cut from their centre."""
+    ends = centres[:, None, :] + TETRAHEDRON[None] * (EXTENT_DISTANCE * radii)[:, None, None]
+    starts = np.repeat(centres, 4, axis=0)
+    return crosses(starts, ends.reshape(-1, 3)).reshape(-1, 4).any(axis=1)
 
 
 def cut_link_mask(
