@@ -10,7 +10,6 @@ from hypothesis import strategies as st
 
 import metacut as mc
 from metacut.errors import OrganFileError
-from metacut.sim.cutting.node_region import MAX_CONDITION, MIN_NEIGHBORS
 from tests.verification.conftest import box_organ
 
 LENGTH, HEIGHT, WIDTH = 0.1, 0.04, 0.04
@@ -111,12 +110,9 @@ def test_an_incision_that_ends_inside_leaves_one_piece_and_stays_stable(box: mc.
     for frame in range(15):
         scalpel.move_to(start + np.array([0.0, 0.0, 0.03 * (frame + 1) / 15]))
         sim.step()
-        region = sim._stroke.region
-        front = np.flatnonzero(region.node_active & region.lost_neighbors)
         assert np.isfinite(sim.state.point_positions).all()
-        # The crack front stays sound: merged away where it would not be.
-        assert ((region.neighbors[front] >= 0).sum(axis=1) >= MIN_NEIGHBORS).all()
-        assert (region.condition[front] <= MAX_CONDITION).all()
+    # (On this box no node loses a neighbour to the cut; the crack front's soundness is
+    # checked on the default organ, tests/verification/test_cut_scenarios.py.)
     scalpel.lift()
     assert len(sim.pieces()) == 1
     sim.step(120)

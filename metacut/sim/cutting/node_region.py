@@ -462,7 +462,14 @@ class NodeRegion:
         offset = x[:, None, :] - centres[None]
         power = np.einsum("nsi,nsi->ns", offset, offset) - radii[None] ** 2
         power[:, self.dead] = np.inf
-        nearest = np.argsort(power, axis=1, kind="stable")[:, :2]
+        # the two of least power distance, in order (a partial sort: a stroke's end couples
+        # a thousand nodes at once)
+        nearest = np.argpartition(power, min(1, power.shape[1] - 1), axis=1)[:, :2]
+        two = np.take_along_axis(power, nearest, axis=1)
+        swap = (two[:, 1] < two[:, 0]) | (
+            (two[:, 1] == two[:, 0]) & (nearest[:, 1] < nearest[:, 0])
+        )
+        nearest[swap] = nearest[swap, ::-1]
         covering = np.take_along_axis(power, nearest, axis=1) < 0.0
         points = model.sphere_points[nearest]
         valid = np.repeat(covering[:, :, None], 5, axis=2).reshape(len(slots), -1)
