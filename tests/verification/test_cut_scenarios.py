@@ -10,7 +10,11 @@ import pytest
 
 import metacut as mc
 from metacut.sim.cutting.node_region import MAX_CONDITION, MIN_NEIGHBORS
-from tests.verification.conftest import box_organ
+from tests.verification.conftest import (
+    assert_two_pieces_split_by_plane,
+    box_organ,
+    largest_force_from_rest,
+)
 
 LENGTH, HEIGHT, WIDTH = 0.1, 0.04, 0.04
 CUT_X = 0.5 * LENGTH + 0.0013
@@ -277,21 +281,7 @@ def liver_cut(shared_data) -> LiverCut:
 
 
 def test_a_planar_cut_of_the_sofa_liver_makes_two_pieces_with_no_link_across(liver_cut) -> None:
-    sim, organ, plane = liver_cut.sim, liver_cut.organ, liver_cut.plane
-    pieces = sim.pieces()
-    assert len(pieces) == 2
-    model = sim.model
-    rest = model.point_rest_positions
-    live = model.link_points[np.isfinite(model.link_compliances)]
-    side = rest[:, 0] >= plane
-    assert np.count_nonzero(side[live[:, 0]] != side[live[:, 1]]) == 0
-    centres = rest[model.sphere_centre_points]
-    for piece in pieces:
-        on = centres[piece.spheres, 0] >= plane
-        assert on.all() or not on.any()
-    mass = organ.sphere_masses.sum()
-    assert abs(model.point_masses.sum() - mass) <= 1e-12 * mass
-    assert sum(p.rest_volume for p in pieces) == pytest.approx(organ.surface.volume(), rel=0.02)
+    assert_two_pieces_split_by_plane(liver_cut.sim, liver_cut.organ, liver_cut.plane)
 
 
 def test_the_cut_sofa_liver_settles_stress_free(liver_cut) -> None:
@@ -300,11 +290,4 @@ def test_the_cut_sofa_liver_settles_stress_free(liver_cut) -> None:
     sim.step(30)
     # Gravity off, no pins: nothing moves the pieces (measured: nothing at all).
     assert np.linalg.norm(sim.point_positions() - before, axis=1).max() < 1e-6
-    rest = sim.model.point_rest_positions.copy()
-    sim.set_point_positions(rest, np.zeros_like(rest))
-    sim.step()
-    h = sim.frame_dt / sim.solver.substeps
-    moved = np.linalg.norm(sim.state.point_positions - rest, axis=1)
-    # Force that would move each point so far in a substep from rest, N (measured 2.5e-15).
-    force = sim.model.point_masses * moved / h**2
-    assert force.max() < 1e-8
+    assert largest_force_from_rest(sim) < 1e-8  # measured 2.5e-15 N

@@ -10,7 +10,11 @@ from hypothesis import strategies as st
 
 import metacut as mc
 from metacut.errors import OrganFileError
-from tests.verification.conftest import box_organ
+from tests.verification.conftest import (
+    assert_two_pieces_split_by_plane,
+    box_organ,
+    largest_force_from_rest,
+)
 
 LENGTH, HEIGHT, WIDTH = 0.1, 0.04, 0.04
 CUT_X = 0.5 * LENGTH + 0.0013
@@ -38,34 +42,14 @@ def _through_cut(sim: mc.Simulation, frames: int = 20) -> mc.Scalpel:
 def test_a_planar_through_cut_makes_two_pieces_with_no_link_across(box: mc.Organ) -> None:
     sim = mc.Simulation(box, gravity=(0.0, 0.0, 0.0))
     _through_cut(sim)
-    pieces = sim.pieces()
-    assert len(pieces) == 2
-    model = sim.model
-    rest = model.point_rest_positions
-    live = model.link_points[np.isfinite(model.link_compliances)]
-    side = rest[:, 0] >= CUT_X
-    assert np.count_nonzero(side[live[:, 0]] != side[live[:, 1]]) == 0
-    centres = rest[model.sphere_centre_points]
-    for piece in pieces:
-        on = centres[piece.spheres, 0] >= CUT_X
-        assert on.all() or not on.any()
-    mass = box.sphere_masses.sum()
-    assert abs(model.point_masses.sum() - mass) <= 1e-12 * mass
-    assert sum(p.rest_volume for p in pieces) == pytest.approx(box.surface.volume(), rel=0.02)
+    assert_two_pieces_split_by_plane(sim, box, CUT_X)
     assert sim.organ.cut_triangles.shape[0] > 0
 
 
 def test_after_the_stroke_the_rest_state_is_stress_free(box: mc.Organ) -> None:
     sim = mc.Simulation(box, gravity=(0.0, 0.0, 0.0))
     _through_cut(sim)
-    rest = sim.model.point_rest_positions.copy()
-    sim.set_point_positions(rest, np.zeros_like(rest))
-    sim.step()
-    h = sim.frame_dt / sim.solver.substeps
-    moved = np.linalg.norm(sim.state.point_positions - rest, axis=1)
-    # Force that would move each point so far in a substep from rest, N.
-    force = sim.model.point_masses * moved / h**2
-    assert force.max() < 1e-8
+    assert largest_force_from_rest(sim) < 1e-8
 
 
 def test_a_piece_pinned_nowhere_falls_onto_the_table(box: mc.Organ) -> None:

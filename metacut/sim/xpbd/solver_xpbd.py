@@ -381,44 +381,48 @@ def _live_prefix(
     it may make and fills them in order, so the kernels skip the unused tail (views, no
     copies; an unused slot has no mass, no link and no neighbour)."""
     points, links, slots = live
+
+    def cut(bundle, names, count):
+        return {name: getattr(bundle, name)[:count] for name in names}
+
     offsets = body.link_part_offsets.copy()
     offsets[-1] = links
     body = body._replace(
-        point_inv_masses=body.point_inv_masses[:points],
-        point_masses=body.point_masses[:points],
-        point_radii=body.point_radii[:points],
-        point_shells=body.point_shells[:points],
-        link_points=body.link_points[:links],
-        link_rest_lengths=body.link_rest_lengths[:links],
-        link_compliances=body.link_compliances[:links],
+        **cut(body, _BODY_POINT_FIELDS, points),
+        **cut(body, _BODY_LINK_FIELDS, links),
         link_part_offsets=offsets,
     )
     nodes = nodes._replace(
-        rest_positions=nodes.rest_positions[:points],
-        node_points=nodes.node_points[:slots],
-        node_active=nodes.node_active[:slots],
-        neighbors=nodes.neighbors[:slots],
-        shape=nodes.shape[:slots],
-        self_shape=nodes.self_shape[:slots],
-        rest_gradient=nodes.rest_gradient[:slots],
-        residual_weight=nodes.residual_weight[:slots],
-        volumes=nodes.volumes[:slots],
-        multipliers=nodes.multipliers[:slots],
-        residual_multipliers=nodes.residual_multipliers[:slots],
+        **cut(nodes, ("rest_positions",), points), **cut(nodes, _NODE_SLOT_FIELDS, slots)
     )
-    state = state._replace(
-        point_positions=state.point_positions[:points],
-        point_velocities=state.point_velocities[:points],
-    )
+    state = state._replace(**cut(state, ("point_positions", "point_velocities"), points))
     if control.point_forces.shape[0]:
         control = control._replace(point_forces=control.point_forces[:points])
     work = work._replace(
-        w=work.w[:points],
-        x_prev=work.x_prev[:points],
-        gradient=work.gradient[:points],
-        contact_tools=work.contact_tools[:points],
-        contact_normals=work.contact_normals[:points],
-        contact_depths=work.contact_depths[:points],
-        link_work=work.link_work[:links],
+        **cut(work, _WORK_POINT_FIELDS, points), **cut(work, ("link_work",), links)
     )
     return body, nodes, state, control, work
+
+
+_BODY_POINT_FIELDS = ("point_inv_masses", "point_masses", "point_radii", "point_shells")
+_BODY_LINK_FIELDS = ("link_points", "link_rest_lengths", "link_compliances")
+_NODE_SLOT_FIELDS = (
+    "node_points",
+    "node_active",
+    "neighbors",
+    "shape",
+    "self_shape",
+    "rest_gradient",
+    "residual_weight",
+    "volumes",
+    "multipliers",
+    "residual_multipliers",
+)
+_WORK_POINT_FIELDS = (
+    "w",
+    "x_prev",
+    "gradient",
+    "contact_tools",
+    "contact_normals",
+    "contact_depths",
+)
