@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 import metacut as mc
@@ -233,6 +233,26 @@ def _random_stroke(
 
 @settings(
     max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@example(  # found by hypothesis: a 0.66 mm sphere fitted against the first cut exploded
+    start=(-0.19907292092208917, -0.3790706295574994, 0.22915469154062618),
+    first={
+        "heading": 4.632507649198508,
+        "bend": -0.3718788917102538,
+        "tilt": 0.16313746056998957,
+        "depth": 0.04575236886998531,
+        "travel": 0.0745107119290259,
+        "frames": 3,
+    },
+    second={
+        "heading": 3.1667022862716263,
+        "bend": 2.249269944127944,
+        "tilt": 0.0,
+        "depth": 0.04,
+        "travel": 0.049047422990516946,
+        "frames": 5,
+    },
+    cross_at=0.25,
 )
 @given(
     start=st.tuples(*[st.floats(-1.0, 1.0)] * 3),

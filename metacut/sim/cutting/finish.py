@@ -30,6 +30,11 @@ INTERPOLATION_NODES = 8
 #: Links per new sphere (the organ builder's cap).
 MAX_LINKS = 9
 
+#: Shrinks by 0.8 a new sphere may take to keep its extent points off a cut (0.8^3 = 0.51 of
+#: its radius); one that needs more gives its mass away. At 0.8^6 a 0.66 mm sphere with the
+#: mass of a 2.5 mm one was left, so stiff for its size that it exploded a few frames later.
+FIT_SHRINKS = 3
+
 #: Nearest spheres a new sphere without links looks among for one it sees.
 LONELY_CANDIDATES = 9
 
@@ -210,12 +215,12 @@ def _fit_extent(
     radii: np.ndarray,
     crosses: Callable[[np.ndarray, np.ndarray], np.ndarray],
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Radii shrunk (by 0.8 at a time, at most 0.8^6) until no extent point of a new sphere
-    lies across a cut from its centre (the points' links would cross it); and (M,) bool the
-    spheres still straddling a cut then (their centre lies on it)."""
+    """Radii shrunk (by 0.8 at a time, at most 0.8^FIT_SHRINKS) until no extent point of a
+    new sphere lies across a cut from its centre (the points' links would cross it); and (M,)
+    bool the spheres still straddling a cut then (their centre lies near it)."""
     radii = radii.copy()
     todo = np.arange(len(radii))
-    for _ in range(7):
+    for _ in range(FIT_SHRINKS + 1):
         if todo.size == 0:
             break
         offsets = TETRAHEDRON[None] * (EXTENT_DISTANCE * radii[todo])[:, None, None]
