@@ -232,7 +232,10 @@ def _random_stroke(
 
 
 @settings(
-    max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+    max_examples=100,
+    deadline=None,
+    derandomize=True,  # the same 200 strokes on every run (CI), besides the pinned example
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
 )
 @example(  # found by hypothesis: a 0.66 mm sphere fitted against the first cut exploded
     start=(-0.19907292092208917, -0.3790706295574994, 0.22915469154062618),
