@@ -203,16 +203,7 @@ class NodeRegion:
         interpolation, exact for affine motion), so the skin bound to them follows."""
         if self.follower_points.size == 0:
             return
-        if self._gradients is None:
-            self._gradients = np.zeros((self.capacity, 3, 3))
-        mls.deformation_gradients(
-            positions,
-            self.node_points,
-            self.node_active,
-            self.neighbors,
-            self.shape,
-            self._gradients,
-        )
+        self._all_gradients(positions)
         out = positions[self.follower_points]
         mls.interpolate(
             positions,
@@ -230,11 +221,22 @@ class NodeRegion:
 
     def deformation_gradients(self, positions: np.ndarray, slots: np.ndarray) -> np.ndarray:
         """(len(slots), 3, 3) MLS deformation gradients of the given node slots."""
-        gradients = np.zeros((self.capacity, 3, 3))
+        return self._all_gradients(positions)[slots]
+
+    def _all_gradients(self, positions: np.ndarray) -> np.ndarray:
+        """Every active node's MLS deformation gradient, into one (N, 3, 3) buffer kept for
+        the stroke (the blade mapping and the followers need it every frame)."""
+        if self._gradients is None:
+            self._gradients = np.zeros((self.capacity, 3, 3))
         mls.deformation_gradients(
-            positions, self.node_points, self.node_active, self.neighbors, self.shape, gradients
+            positions,
+            self.node_points,
+            self.node_active,
+            self.neighbors,
+            self.shape,
+            self._gradients,
         )
-        return gradients[slots]
+        return self._gradients
 
     def _add_nodes(
         self,
