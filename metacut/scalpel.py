@@ -18,7 +18,7 @@ import numpy as np
 from metacut.errors import SimulationError
 from metacut.model.body import BodyModel
 from metacut.sim.cutting.cutter import BLADE_SEGMENTS, Cutter
-from metacut.sim.cutting.finish import finish_stroke
+from metacut.sim.cutting.finish import finish_stroke, split_crossed
 from metacut.sim.cutting.node_region import COUPLING_SLOTS, NodeRegion
 
 if TYPE_CHECKING:
@@ -218,11 +218,12 @@ def end_stroke(sim: Simulation, stroke: Stroke) -> float:
     # ones too: the stroke is over, and graspers re-close on the cut organ.
     across = stroke.cutter.crosses(rest[centres], rest[extents]).reshape(-1, 4).any(axis=1)
     crossed = np.flatnonzero((region.crossed | across) & ~region.dead)
-    if crossed.size:
-        region.absorb(
-            crossed, state.point_positions, state.point_velocities, state.sphere_rotations
-        )
     cutter = stroke.cutter
+    if crossed.size:
+        whole, sites = split_crossed(region, crossed, cutter.crosses)
+        region.absorb(
+            whole, state.point_positions, state.point_velocities, state.sphere_rotations, sites
+        )
     finished = finish_stroke(
         sim.organ,
         region,

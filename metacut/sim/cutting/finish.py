@@ -108,7 +108,7 @@ def finish_stroke(
     survivors = np.full(old_count, -1, dtype=np.int64)
     survivors[survivors_mask] = np.arange(int(survivors_mask.sum()))
     centres = [organ.sphere_centers[survivors_mask]]
-    radii = [organ.sphere_radii[survivors_mask]]
+    radii = [organ.sphere_radii[survivors_mask] * region.radius_scales[survivors_mask]]
     kept = 1.0 - region.taken / region.sphere_masses
     masses = [organ.sphere_masses[survivors_mask] * np.maximum(kept[survivors_mask], 0.0)]
     _give_lumps(region)
@@ -188,6 +188,50 @@ def finish_stroke(
         region, positions, velocities, survivors, centres_all, radii_all, new_spheres, donors
     )
     return Finished(cut, survivors, new_spheres, point_positions, point_velocities)
+
+
+def split_crossed(
+    region: NodeRegion,
+    spheres: np.ndarray,
+    crosses: Callable[[np.ndarray, np.ndarray], np.ndarray],
+) -> tuple[np.ndarray, np.ndarray]:
+    """How the living ``spheres`` a cut passed through leave it at a stroke's end.
+
+    A sphere keeps the lattice sites it sees from its centre (no cut between them) and gives
+    the others to nodes; its radius shrinks by 0.8 at a time (at most ``FIT_SHRINKS``) until no
+    extent point lies across a cut, and ``region.radius_scales`` records the factor. One that
+    cannot be fitted so is given whole. Giving them all whole turned 25 spheres of 15-32 mm
+    into 1 258 nodes at bench/cut.py's first stroke, re-sphered into 137 spheres.
+
+    Returns:
+        whole: (W,) int64 spheres to give to nodes whole.
+        sites: (K,) int64 lattice sites of the others, across a cut from their centre.
+    """
+    model = region.model
+    lattice = region.lattice
+    rest = model.point_rest_positions
+    centres = rest[model.sphere_points[spheres, 0]]
+    radii = model.sphere_rest_radii[spheres]
+    scales = np.ones(len(spheres))
+    todo = np.arange(len(spheres))
+    for _ in range(FIT_SHRINKS + 1):
+        ends = centres[todo, None, :] + TETRAHEDRON[None] * (
+            EXTENT_DISTANCE * radii[todo] * scales[todo]
+        )[:, None, None]
+        bad = crosses(np.repeat(centres[todo], 4, axis=0), ends.reshape(-1, 3))
+        todo = todo[bad.reshape(-1, 4).any(axis=1)]
+        if todo.size == 0:
+            break
+        scales[todo] *= 0.8
+    fitted = np.ones(len(spheres), dtype=bool)
+    fitted[todo] = False
+    local = np.full(len(region.dead), -1, dtype=np.int64)
+    local[spheres[fitted]] = np.flatnonzero(fitted)
+    sites = np.flatnonzero((local[lattice.owners] >= 0) & (region.site_nodes < 0))
+    owner = local[lattice.owners[sites]]
+    hidden = sites[crosses(centres[owner], lattice.positions[sites])]
+    region.radius_scales[spheres[fitted]] = scales[fitted]
+    return spheres[~fitted], hidden
 
 
 def _kept_diagonals(
@@ -503,7 +547,11 @@ def _new_points(
     new_x = np.empty((count, POINTS_PER_SPHERE, 3))
     new_v = np.empty((count, POINTS_PER_SPHERE, 3))
     old = np.flatnonzero(survivors >= 0)
-    new_x[survivors[old]] = positions[model.sphere_points[old]]
+    moved = positions[model.sphere_points[old]]
+    # a sphere shrunk by split_crossed: its extent points move in toward its centre
+    scales = region.radius_scales[old][:, None, None]
+    moved[:, 1:] = moved[:, :1] + scales * (moved[:, 1:] - moved[:, :1])
+    new_x[survivors[old]] = moved
     new_v[survivors[old]] = velocities[model.sphere_points[old]]
     if new_spheres.size:
         slots = np.concatenate(donors)

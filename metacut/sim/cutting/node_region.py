@@ -96,6 +96,7 @@ class NodeRegion:
         self.taken = np.zeros(spheres)
         self.dead = np.zeros(spheres, dtype=bool)
         self.crossed = np.zeros(spheres, dtype=bool)
+        self.radius_scales = np.ones(spheres)
         self.base_link_compliances = tuple(a.copy() for a in self.link_arrays)
         self.link_cut = np.zeros(model.link_count, dtype=bool)
         self.base_volume_compliances = model.volume_compliances.copy()
@@ -191,11 +192,15 @@ class NodeRegion:
         positions: np.ndarray,
         velocities: np.ndarray,
         rotations: np.ndarray,
+        sites: np.ndarray | None = None,
     ) -> None:
-        """Give all the material of ``spheres`` to nodes (the spheres a cut passed through, at
-        the stroke's end, so that no sphere straddles the cut)."""
-        sites = np.flatnonzero(np.isin(self.lattice.owners, spheres) & (self.site_nodes < 0))
-        changed = self._add_nodes(sites, positions, velocities, rotations, spheres)
+        """Give all the material of ``spheres``, and the lattice ``sites`` of others, to nodes
+        (at a stroke's end, the material of the spheres a cut passed through that lies across
+        it, so that no sphere straddles the cut)."""
+        whole = np.flatnonzero(np.isin(self.lattice.owners, spheres) & (self.site_nodes < 0))
+        if sites is not None:
+            whole = np.union1d(whole, sites[self.site_nodes[sites] < 0])
+        changed = self._add_nodes(whole, positions, velocities, rotations, spheres)
         self._rebuild_shapes(changed, np.zeros(self.capacity, dtype=bool))
 
     def follow(self, positions: np.ndarray) -> None:
