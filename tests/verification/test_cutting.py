@@ -25,10 +25,11 @@ def box() -> mc.Organ:
     return box_organ(LENGTH, HEIGHT, WIDTH, spheres=120)
 
 
-def _through_cut(sim: mc.Simulation, frames: int = 20) -> mc.Scalpel:
-    """A vertical blade taller than the box sweeps across its width at x = CUT_X."""
-    scalpel = sim.add_scalpel(length=HEIGHT + 0.06)
-    start = np.array([CUT_X, -0.5 * HEIGHT - 0.03, -0.5 * WIDTH - 0.01])
+def _through_cut(sim: mc.Simulation, frames: int = 20, below: float = 0.03) -> mc.Scalpel:
+    """A vertical blade from ``below`` under the box to 3 cm over it sweeps across its width
+    at x = CUT_X."""
+    scalpel = sim.add_scalpel(length=HEIGHT + 0.03 + below)
+    start = np.array([CUT_X, -0.5 * HEIGHT - below, -0.5 * WIDTH - 0.01])
     scalpel.move_to(start)
     sim.step()
     scalpel.press()
@@ -75,12 +76,23 @@ def test_a_piece_pinned_nowhere_falls_onto_the_table(box: mc.Organ) -> None:
 
 
 def test_a_through_cut_of_a_hanging_organ_separates_it(box: mc.Organ) -> None:
-    """The box hangs from one end and swings down while it is cut (its far end ~15 cm low):
-    the blade maps to rest through the nodes' rotations, so the cut still goes through."""
+    """The box hangs from one end and swings down while it is cut (its far end ~8 cm low at
+    the blade's plane): a blade reaching 15 cm under it cuts it in two, since the blade maps
+    to rest through the nodes' rotations."""
+    sim = mc.Simulation(box)
+    sim.pin(region=mc.Box((-1.0, -1.0, -1.0), (0.02, 1.0, 1.0)))
+    _through_cut(sim, below=0.15)
+    assert len(sim.pieces()) == 2
+
+
+def test_a_blade_that_misses_part_of_a_swinging_organ_leaves_it_whole(box: mc.Organ) -> None:
+    """The same swing with a blade reaching only 3 cm under the box at rest: the section at
+    the blade's plane hangs down to y = -8 cm, below the blade's lowest point (-5 cm), so
+    the tissue under the blade stays joined and the organ stays one piece."""
     sim = mc.Simulation(box)
     sim.pin(region=mc.Box((-1.0, -1.0, -1.0), (0.02, 1.0, 1.0)))
     _through_cut(sim)
-    assert len(sim.pieces()) == 2
+    assert len(sim.pieces()) == 1
 
 
 def test_an_incision_that_ends_inside_leaves_one_piece_and_stays_stable(box: mc.Organ) -> None:
