@@ -22,12 +22,13 @@ unit normals: the organ's surface, the cut (swept) surface and the interface wit
    centre of radius ``r`` (a Poisson-disk sampling with spacing proportional to the local radius);
 3. **radius** ``r = clip(D(c), min_radius, max_radius)``, ``D(c)`` the distance from the centre to
    the nearest boundary sample;
-4. **middle layer**: each node not strictly inside a ball yet, largest clearance ``D(X)`` first,
-   gets the largest of a few balls that contain it (:func:`_middle_layer`): centred on it, tangent
-   at its nearest sample, or moved off a sharp edge along the way out of the boundary; radii again
-   ``clip(D(c), min_radius, max_radius)``. Every node ends up strictly inside a ball;
+4. **middle layer**: each node not strictly inside a ball yet (grown by ``cover_margin``),
+   largest clearance ``D(X)`` first, gets the largest of a few balls that contain it
+   (:func:`_middle_layer`): centred on it, tangent at its nearest sample, or moved off a sharp
+   edge along the way out of the boundary; radii again ``clip(D(c), min_radius, max_radius)``.
+   Every node ends up strictly inside a ball so grown;
 5. **masses**: each node goes to the ball of least power ``|X - c|^2 - r^2`` among those that
-   contain it (lowest index on ties); a sphere's mass is the sum of its nodes' masses
+   contain it so grown (lowest index on ties); a sphere's mass is the sum of its nodes' masses
    (``numpy.bincount``, in node order), so the total is conserved to rounding; spheres left with
    no node are dropped.
 
@@ -252,7 +253,7 @@ def _select_spread(centers, radii, center_spacing, cell_size):
 
 @njit(cache=True)
 def _mark_inside(nodes, c, r, flags):
-    """Set flags[p] for the grid points strictly inside ball (c, r)."""
+    """Set flags[p] for the grid points strictly inside ball (c, r) (r may include a margin)."""
     pts = nodes.points
     h = nodes.cell_size
     r2 = r * r
@@ -390,8 +391,10 @@ def _middle_layer(
     min_radius,
     max_radius,
     skip_d2,
+    margin,
 ):
-    """Add balls (in place, after the first ``count``) until every node is strictly inside one.
+    """Add balls (in place, after the first ``count``) until every node is strictly inside one
+    grown by ``margin`` (m).
 
     ``clearance``/``nearest``: each sorted node's distance to the boundary (capped at max_radius)
     and its nearest boundary sample (sorted index, -1 if none within max_radius). For a node not
@@ -404,7 +407,7 @@ def _middle_layer(
     n = nodes.points.shape[0]
     covered = np.zeros(n, dtype=np.bool_)
     for s in range(count):
-        _mark_inside(nodes, centers[s], radii[s], covered)
+        _mark_inside(nodes, centers[s], radii[s] + margin, covered)
     order = np.argsort(-clearance, kind="mergesort")
     for a in order:
         if covered[a]:
@@ -429,14 +432,14 @@ def _middle_layer(
         centers[count] = best_c
         radii[count] = best_r
         count += 1
-        _mark_inside(nodes, best_c, best_r, covered)
+        _mark_inside(nodes, best_c, best_r + margin, covered)
     return count
 
 
 @njit(cache=True)
-def _power_owner(nodes, centers, radii):
-    """Sorted-node owner: least power among the balls strictly containing the node (first on
-    ties); -1 where none contains it."""
+def _power_owner(nodes, centers, radii, margin):
+    """Sorted-node owner: least power ``|X - c|^2 - r^2`` among the balls that strictly
+    contain the node when grown by ``margin`` (first on ties); -1 where none does."""
     n = nodes.points.shape[0]
     owner = -np.ones(n, dtype=np.int64)
     best = np.full(n, np.inf)
@@ -445,11 +448,13 @@ def _power_owner(nodes, centers, radii):
     for s in range(centers.shape[0]):
         c = centers[s]
         r2 = radii[s] * radii[s]
+        reach = radii[s] + margin
+        reach2 = reach * reach
         lo = np.empty(3, dtype=np.int64)
         hi = np.empty(3, dtype=np.int64)
         for d in range(3):
-            lo[d] = max(int(np.floor((c[d] - radii[s] - nodes.lower[d]) / h)), 0)
-            hi[d] = min(int(np.floor((c[d] + radii[s] - nodes.lower[d]) / h)), nodes.shape[d] - 1)
+            lo[d] = max(int(np.floor((c[d] - reach - nodes.lower[d]) / h)), 0)
+            hi[d] = min(int(np.floor((c[d] + reach - nodes.lower[d]) / h)), nodes.shape[d] - 1)
         for i in range(lo[0], hi[0] + 1):
             for j in range(lo[1], hi[1] + 1):
                 for k in range(lo[2], hi[2] + 1):
@@ -459,7 +464,7 @@ def _power_owner(nodes, centers, radii):
                         dy = pts[p, 1] - c[1]
                         dz = pts[p, 2] - c[2]
                         d2 = dx * dx + dy * dy + dz * dz
-                        if d2 < r2 and d2 - r2 < best[p]:
+                        if d2 < reach2 and d2 - r2 < best[p]:
                             best[p] = d2 - r2
                             owner[p] = s
     return owner
@@ -499,6 +504,7 @@ def nodes_to_spheres(
     max_radius: float,
     min_radius: float | None = None,
     center_spacing: float = 0.5,
+    cover_margin: float = 0.0,
 ) -> NodeSpheres:
     """Spheres that replace one connected group of nodes (module docstring for the method).
 
@@ -514,10 +520,13 @@ def nodes_to_spheres(
         center_spacing: a medial candidate is skipped within ``center_spacing * r`` of a chosen
             centre of radius r (0.5: 5 nodes per sphere on a 1 cm slab, max_radius 5 mm; 1.0:
             6 per sphere, 2 % less of the volume covered).
+        cover_margin: a node within ``cover_margin`` (m, >= 0) of a ball counts as covered by
+            it (steps 4 and 5): with s / 2 the middle layer leaves out the balls of about one
+            spacing that only reach the group's outermost nodes.
 
     Returns:
         :class:`NodeSpheres`: medial spheres first (largest first), then the middle layer.
-        Every node lies strictly inside its own sphere.
+        Every node lies strictly inside its own sphere grown by ``cover_margin``.
 
     Raises:
         BuildError (a ValueError): empty group or boundary, bad shapes, non-finite values,
@@ -540,6 +549,8 @@ def nodes_to_spheres(
         raise BuildError(f"min_radius: expected <= max_radius = {max_radius} m, got {min_radius} m")
     if not (np.isfinite(center_spacing) and center_spacing > 0.0):
         raise BuildError(f"center_spacing: expected a number > 0, got {center_spacing}")
+    if not (np.isfinite(cover_margin) and cover_margin >= 0.0):
+        raise BuildError(f"cover_margin: expected a length >= 0 m, got {cover_margin}")
     points = _points_array("boundary_points", boundary_points)
     if len(points) == 0:
         raise BuildError(
@@ -620,11 +631,12 @@ def nodes_to_spheres(
         min_radius,
         max_radius,
         skip_d2,
+        cover_margin,
     )
     centers, radii = centers[:count], radii[:count]
 
     # 5. power-cell owners, masses, spheres without nodes dropped
-    owner_sorted = _power_owner(nodes, centers, radii)
+    owner_sorted = _power_owner(nodes, centers, radii, cover_margin)
     if np.any(owner_sorted < 0):  # cannot happen: the middle layer covers every node
         raise AssertionError("nodes_to_spheres: a node is inside no sphere")
     owner = np.empty(len(nodes_xyz), dtype=np.int64)

@@ -111,6 +111,38 @@ def test_box_sphere_count_and_volume_coverage(box):
     assert inside.mean() >= 0.8
 
 
+def power_owner_within(nodes, centers, radii, margin):
+    """Slow reference: least |X - c|^2 - r^2 among the balls grown by ``margin`` that
+    strictly contain X (first on ties), -1 if none."""
+    d2 = ((nodes[:, None, :] - centers[None, :, :]) ** 2).sum(axis=2)
+    within = d2 < (radii[None, :] + margin) ** 2
+    power = np.where(within, d2 - radii[None, :] ** 2, np.inf)
+    owner = np.argmin(power, axis=1)
+    return np.where(np.isfinite(power[np.arange(len(nodes)), owner]), owner, -1)
+
+
+def test_a_cover_margin_gives_fewer_spheres_each_node_within_it_of_its_own(box):
+    """With the stroke finish's settings (centres one radius apart, margin s / 2) the slab's
+    1 024 nodes take 76 spheres instead of 173."""
+    _, nodes, masses, points, normals, _ = box
+    margin = 0.5 * SPACING
+    settings = dict(max_radius=MAX_RADIUS, center_spacing=1.0)
+    plain = nodes_to_spheres(nodes, masses, SPACING, points, normals, **settings)
+    result = nodes_to_spheres(
+        nodes, masses, SPACING, points, normals, cover_margin=margin, **settings
+    )
+    c, r, m, owner = result
+    assert len(r) < 0.6 * len(plain.sphere_radii)
+    assert np.all(np.linalg.norm(nodes - c[owner], axis=1) < r[owner] + margin + 1e-12)
+    assert np.any(np.linalg.norm(nodes - c[owner], axis=1) >= r[owner])  # the margin is used
+    np.testing.assert_array_equal(owner, power_owner_within(nodes, c, r, margin))
+    assert abs(math.fsum(m) - math.fsum(masses)) <= 1e-12 * math.fsum(masses)
+    with pytest.raises(BuildError, match="cover_margin"):
+        nodes_to_spheres(
+            nodes, masses, SPACING, points, normals, max_radius=MAX_RADIUS, cover_margin=-1.0
+        )
+
+
 def test_half_ball_finds_its_largest_inscribed_ball():
     # half ball |x| < R, z > 0: the largest inscribed ball has radius R / 2 at (0, 0, R / 2)
     R = 15e-3

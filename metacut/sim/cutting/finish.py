@@ -35,6 +35,10 @@ MAX_LINKS = 9
 #: mass of a 2.5 mm one was left, so stiff for its size that it exploded a few frames later.
 FIT_SHRINKS = 3
 
+#: A node within this many spacings of a new ball counts as covered by it
+#: (``resphere.nodes_to_spheres``).
+COVER_MARGIN = 0.5
+
 #: Nearest spheres a new sphere without links looks among for one it sees.
 LONELY_CANDIDATES = 9
 
@@ -123,7 +127,14 @@ def finish_stroke(
         node_masses = model.point_masses[region.node_points[slots]]
         boundary, normals = _boundary(region, slots, surface_triangles, sweep_triangles, s)
         c, r, m, _ = resphere.nodes_to_spheres(
-            node_rest, node_masses, s, boundary, normals, max_radius=max_radius, center_spacing=1.0
+            node_rest,
+            node_masses,
+            s,
+            boundary,
+            normals,
+            max_radius=max_radius,
+            center_spacing=1.0,
+            cover_margin=COVER_MARGIN * s,
         )
         centres.append(c)
         radii.append(r)
@@ -215,9 +226,10 @@ def split_crossed(
     scales = np.ones(len(spheres))
     todo = np.arange(len(spheres))
     for _ in range(FIT_SHRINKS + 1):
-        ends = centres[todo, None, :] + TETRAHEDRON[None] * (
-            EXTENT_DISTANCE * radii[todo] * scales[todo]
-        )[:, None, None]
+        ends = (
+            centres[todo, None, :]
+            + TETRAHEDRON[None] * (EXTENT_DISTANCE * radii[todo] * scales[todo])[:, None, None]
+        )
         bad = crosses(np.repeat(centres[todo], 4, axis=0), ends.reshape(-1, 3))
         todo = todo[bad.reshape(-1, 4).any(axis=1)]
         if todo.size == 0:
