@@ -16,6 +16,9 @@ from metacut.sim.cutting.site_lattice import SiteLattice, build_site_lattice
 #: Blade samples (segments of the blade polyline) per frame.
 BLADE_SEGMENTS = 8
 
+#: Lightest lattice site, in cells of tissue (rho s^3): a sphere lighter per site owns none.
+LIGHT_SITE = 0.1
+
 #: Material points whose local frames place a blade sample in rest coordinates.
 MAPPING_POINTS = 4
 
@@ -57,7 +60,8 @@ class Cutter:
         )
 
     def lattice(self, organ: Organ, model: BodyModel) -> SiteLattice:
-        """The site lattice with owners among ``organ``'s spheres (masses from ``model``)."""
+        """The site lattice with owners among ``organ``'s spheres (masses from ``model``;
+        spheres lighter than ``LIGHT_SITE`` cells per site own none)."""
         masses = model.point_masses[model.sphere_points].sum(axis=1)
         return build_site_lattice(
             self.lattice_inside,
@@ -67,6 +71,7 @@ class Cutter:
             organ.sphere_centers,
             organ.sphere_radii,
             masses,
+            min_site_mass=LIGHT_SITE * model.density * self.spacing**3,
         )
 
     def blade_to_rest(

@@ -103,23 +103,36 @@ def build_site_lattice(
     sphere_centers: np.ndarray,
     sphere_radii: np.ndarray,
     sphere_masses: np.ndarray,
+    min_site_mass: float = 0.0,
 ) -> SiteLattice:
     """The lattice of the sites flagged ``inside`` (a (nx*ny*nz,) bool over the keys in C
-    order), with their owners and masses for the given rest spheres."""
+    order), with their owners and masses for the given rest spheres.
+
+    A sphere whose sites would each carry less than ``min_site_mass`` (kg) owns none: its
+    sites go to the next sphere of least power distance, and it stays a sphere when the blade
+    comes (a site of a 1 mm sphere is a node some 500 times lighter than its neighbours, which
+    the solve cannot hold; ``bench/cut_soak.py``'s first fault)."""
     keys = np.argwhere(inside.reshape(shape)).astype(np.int64)
-    positions = lower + keys * spacing
+    positions = np.ascontiguousarray(lower + keys * spacing)
     grid = np.full(shape, -1, dtype=np.int64)
     grid[keys[:, 0], keys[:, 1], keys[:, 2]] = np.arange(len(keys))
-    owners = power_cell_owner(
-        np.ascontiguousarray(positions), np.ascontiguousarray(sphere_centers), sphere_radii
-    )
+    centres = np.ascontiguousarray(sphere_centers)
+    owners = power_cell_owner(positions, centres, sphere_radii)
     counts = np.bincount(owners, minlength=len(sphere_radii)).astype(np.int64)
+    light = (counts > 0) & (sphere_masses < min_site_mass * counts)
+    heavy = np.flatnonzero(~light)
+    if light.any() and heavy.size:
+        moved = np.flatnonzero(light[owners])
+        owners[moved] = heavy[
+            power_cell_owner(positions[moved], centres[heavy], sphere_radii[heavy])
+        ]
+        counts = np.bincount(owners, minlength=len(sphere_radii)).astype(np.int64)
     site_masses = sphere_masses[owners] / np.maximum(counts[owners], 1)
     return SiteLattice(
         spacing=float(spacing),
         origin=np.asarray(lower, dtype=np.float64),
         keys=keys,
-        positions=np.ascontiguousarray(positions),
+        positions=positions,
         grid=grid,
         owners=owners.astype(np.int64),
         site_masses=site_masses,
