@@ -240,9 +240,9 @@ def test_ten_seconds_after_an_incision_the_organ_is_finite_and_bounded(incision)
 
 @pytest.mark.xfail(
     strict=True,
-    reason="open: 10 s after the incision a point of a small new sphere (2.6e-5 kg) still moves "
-    "at 0.41 m/s (kinetic energy 3.6e-6 J, steady from 2 s on) while the uncut organ comes to "
-    "rest (4e-8 m/s at 5 s)",
+    reason="open: 10 s after the incision a point of a small new sphere (2.9 mm, 3.8e-4 kg) "
+    "still moves at 0.047 m/s (kinetic energy 2.9e-7 J; 0.41 m/s and 3.6e-6 J before crossed "
+    "spheres kept their visible sites) while the uncut organ comes to rest (4e-8 m/s at 5 s)",
 )
 def test_ten_seconds_after_an_incision_the_organ_is_at_rest(incision) -> None:
     assert incision.fastest < 0.01
