@@ -15,6 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
+from numba import njit
 from scipy.spatial import cKDTree
 
 from metacut.geometry import resphere
@@ -503,14 +504,26 @@ def _span(pairs: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> np.ndarr
 def _greedy_capped(pairs: np.ndarray, degree: np.ndarray, cap: int) -> np.ndarray:
     """(P,) bool: pairs taken in order while both ends have fewer than ``cap`` links; then
     each sphere left without any link takes its first pair (so none is left alone)."""
-    degree = degree.copy()
-    chosen = np.zeros(len(pairs), dtype=bool)
-    for e, (a, b) in enumerate(pairs.tolist()):
+    return _greedy_capped_kernel(
+        np.ascontiguousarray(pairs, dtype=np.int64), degree.astype(np.int64), int(cap)
+    )
+
+
+@njit(cache=True)
+def _greedy_capped_kernel(pairs, degree, cap):
+    """:func:`_greedy_capped` over (P, 2) int64 ``pairs`` and (S,) int64 ``degree`` (edited:
+    a copy). As a loop over Python lists, the few thousand small objects it made set off a
+    full garbage collection in the SOFA liver bench's second finish (73 ms, over the 170 000
+    objects a simulation holds)."""
+    chosen = np.zeros(pairs.shape[0], dtype=np.bool_)
+    for e in range(pairs.shape[0]):
+        a, b = pairs[e, 0], pairs[e, 1]
         if degree[a] < cap and degree[b] < cap:
             chosen[e] = True
             degree[a] += 1
             degree[b] += 1
-    for e, (a, b) in enumerate(pairs.tolist()):
+    for e in range(pairs.shape[0]):
+        a, b = pairs[e, 0], pairs[e, 1]
         if not chosen[e] and (degree[a] == 0 or degree[b] == 0):
             chosen[e] = True
             degree[a] += 1
