@@ -922,16 +922,21 @@ class Simulation:
         return None
 
     def _worst_constraint(self) -> str:
+        """The most stretched or compressed live link (switched-off and unused slots, of
+        infinite compliance, left out)."""
         model = self.model
         x = self.state.point_positions
-        p, q = model.link_points[:, 0], model.link_points[:, 1]
+        live = np.flatnonzero(np.isfinite(model.link_compliances) & (model.link_rest_lengths > 0))
+        if live.size == 0:
+            return "no live link"
+        p, q = model.link_points[live, 0], model.link_points[live, 1]
         with np.errstate(invalid="ignore"):
-            ratio = np.linalg.norm(x[p] - x[q], axis=1) / model.link_rest_lengths
+            ratio = np.linalg.norm(x[p] - x[q], axis=1) / model.link_rest_lengths[live]
         ratio = np.where(np.isfinite(ratio), ratio, np.inf)
-        worst = int(np.argmax(np.abs(np.log(np.maximum(ratio, 1e-300)))))
+        at = int(np.argmax(np.abs(np.log(np.maximum(ratio, 1e-300)))))
         return (
-            f"worst constraint: link {worst} (points {p[worst]}-{q[worst]}) at "
-            f"{ratio[worst]:.3g} x its rest length"
+            f"worst constraint: link {live[at]} (points {p[at]}-{q[at]}) at "
+            f"{ratio[at]:.3g} x its rest length"
         )
 
     def reset(self) -> None:

@@ -238,13 +238,10 @@ def test_ten_seconds_after_an_incision_the_organ_is_finite_and_bounded(incision)
     assert abs(incision.displacement[-1] - incision.displacement[4]) < 0.001
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="open: 10 s after the incision a point of a small new sphere (2.9 mm, 3.8e-4 kg) "
-    "still moves at 0.047 m/s (kinetic energy 2.9e-7 J; 0.41 m/s and 3.6e-6 J before crossed "
-    "spheres kept their visible sites) while the uncut organ comes to rest (4e-8 m/s at 5 s)",
-)
 def test_ten_seconds_after_an_incision_the_organ_is_at_rest(incision) -> None:
+    # Measured: 8e-4 m/s at most, kinetic energy 2.8e-10 J (the uncut organ: 4e-8 m/s at 5 s).
+    # With over-dense new spheres kept (up to 93 balls of tissue), a small one still moved at
+    # 0.047-0.41 m/s here.
     assert incision.fastest < 0.01
 
 

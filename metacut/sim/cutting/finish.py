@@ -40,6 +40,17 @@ FIT_SHRINKS = 3
 #: (``resphere.nodes_to_spheres``).
 COVER_MARGIN = 0.5
 
+#: Gap, in lattice spacings, across which a group of spheres joins a group it sees (a sphere
+#: whose dense neighbours gave their mass away can be left just short of touching the rest).
+JOIN_REACH = 2.0
+
+#: Heaviest sphere, in balls of tissue (rho 4/3 pi r^3): a new sphere above it gives its mass
+#: away, a crossed sphere that would be is given to nodes whole. An uncut organ's spheres carry
+#: 0.6 of their ball at most (they overlap); after 64 strokes of bench/cut_soak.py, 64 of 1 480
+#: spheres carried over 8 balls (up to 93), and two such 1.3 mm spheres linked to each other
+#: (mass ratio 12) blew up with no blade near them.
+MAX_DENSITY = 4.0
+
 #: Nearest spheres a new sphere without links looks among for one it sees.
 LONELY_CANDIDATES = 9
 
@@ -150,12 +161,13 @@ def finish_stroke(
     )
     # an old sphere too small to own a lattice site is not absorbed when the blade crosses it
     old_straddling = _straddling(centres_all[:new_first], radii_all[:new_first], crosses)
+    dense = _too_dense(masses_all[new_first:], radii_all[new_first:], model.density)
     centres_all, radii_all, masses_all, kept = _merge_away(
         centres_all,
         radii_all,
         masses_all,
         new_first,
-        np.concatenate([old_straddling, straddling]),
+        np.concatenate([old_straddling, straddling | dense]),
         crosses,
     )
     position = np.cumsum(kept) - 1
@@ -212,7 +224,8 @@ def split_crossed(
     A sphere keeps the lattice sites it sees from its centre (no cut between them) and gives
     the others to nodes; its radius shrinks by 0.8 at a time (at most ``FIT_SHRINKS``) until no
     extent point lies across a cut, and ``region.radius_scales`` records the factor. One that
-    cannot be fitted so is given whole. Giving them all whole turned 25 spheres of 15-32 mm
+    cannot be fitted so, or that would then carry more than ``MAX_DENSITY`` balls of tissue,
+    is given whole. Giving them all whole turned 25 spheres of 15-32 mm
     into 1 258 nodes at bench/cut.py's first stroke, re-sphered into 137 spheres.
 
     Returns:
@@ -242,9 +255,14 @@ def split_crossed(
     local[spheres[fitted]] = np.flatnonzero(fitted)
     sites = np.flatnonzero((local[lattice.owners] >= 0) & (region.site_nodes < 0))
     owner = local[lattice.owners[sites]]
-    hidden = sites[crosses(centres[owner], lattice.positions[sites])]
+    seen = ~crosses(centres[owner], lattice.positions[sites])
+    kept = np.bincount(
+        owner[seen], weights=lattice.site_masses[sites[seen]], minlength=len(spheres)
+    )
+    fitted &= ~_too_dense(kept, radii * scales, model.density)
+    seen &= fitted[owner]
     region.radius_scales[spheres[fitted]] = scales[fitted]
-    return spheres[~fitted], hidden
+    return spheres[~fitted], sites[~seen & fitted[owner]]
 
 
 def _kept_diagonals(
@@ -292,6 +310,11 @@ def _fit_extent(
     return radii, straddling
 
 
+def _too_dense(masses: np.ndarray, radii: np.ndarray, density: float) -> np.ndarray:
+    """(M,) bool spheres heavier than ``MAX_DENSITY`` times their ball of tissue."""
+    return masses > MAX_DENSITY * density * (4.0 / 3.0 * np.pi) * radii**3
+
+
 def _merge_away(
     centres: np.ndarray,
     radii: np.ndarray,
@@ -313,9 +336,9 @@ def _merge_away(
     duplicate[:new_first] = False
     keep &= ~duplicate
     gone = np.flatnonzero(~keep)
-    if gone.size == 0:
-        return centres, radii, masses, keep
     kept = np.flatnonzero(keep)
+    if gone.size == 0 or kept.size == 0:
+        return centres, radii, masses, np.ones(count, dtype=bool)
     k = min(LONELY_CANDIDATES, len(kept))
     _, near = cKDTree(centres[kept]).query(centres[gone], k=k)
     near = kept[np.asarray(near).reshape(len(gone), k)]
@@ -430,7 +453,9 @@ def _links(
             ),
         ]
     )
-    links = _join_fragments(links.astype(np.int64), centres, radii, crosses)
+    links = _join_fragments(
+        links.astype(np.int64), centres, radii, crosses, JOIN_REACH * region.lattice.spacing
+    )
     links = np.sort(links, axis=1)
     return np.unique(links[links[:, 0] != links[:, 1]], axis=0)
 
@@ -440,11 +465,12 @@ def _join_fragments(
     centres: np.ndarray,
     radii: np.ndarray,
     crosses: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    reach: float,
 ) -> np.ndarray:
     """``links`` plus, for each connected group of spheres, its shortest link to a sphere of
-    another group that touches it (``|c_i - c_j| < r_i + r_j``) with no cut between their
-    centres: material on one side of a cut stays one piece, while pieces a cut separated
-    have no such pair."""
+    another group within ``reach`` (m) of touching it (``|c_i - c_j| < r_i + r_j + reach``)
+    with no cut between their centres: material on one side of a cut stays one piece, while
+    pieces a cut separated have no such pair."""
     count = len(radii)
     for _ in range(3):
         labels = _shells(links, count)
@@ -455,7 +481,9 @@ def _join_fragments(
         source = np.repeat(np.arange(count), k)
         target = near.ravel()
         gap = distance.ravel()
-        touching = (labels[source] != labels[target]) & (gap < radii[source] + radii[target])
+        touching = (labels[source] != labels[target]) & (
+            gap < radii[source] + radii[target] + reach
+        )
         source, target, gap = source[touching], target[touching], gap[touching]
         if source.size == 0:
             return links
