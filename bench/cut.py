@@ -9,6 +9,12 @@ quarter circle in the x-z plane) crosses the first and lifts. Reports the frame 
 blade cuts (instruments + cutting + solver + skinning), the stroke finish (back to spheres,
 re-binding), the uncut and after-cut frame times, node counts and memory.
 
+The lift hands the finish to the coming frames (``lift(wait=False)``, as a real-time loop
+does): ``stroke_finish_ms`` is the most finishing work in one frame (the lift call or a
+stage), ``finish_frame_ms_max`` the longest whole frame meanwhile, ``stroke_finish_total_ms``
+and ``stroke_finish_frames`` each finish's sum and frame count. ``--wait`` finishes at the
+lift instead (one entry per stroke).
+
 Prints one JSON object with ``--json``; never asserts.
 """
 
@@ -34,8 +40,12 @@ def _frames(sim, count: int) -> list[float]:
     return times
 
 
-def _stroke(sim, scalpel, path: np.ndarray, rotation: np.ndarray) -> tuple[list[float], float]:
-    """Cut along ``path`` ((F + 1, 3) blade tip per frame); returns frame ms and finish ms."""
+def _stroke(
+    sim, scalpel, path: np.ndarray, rotation: np.ndarray, wait: bool
+) -> tuple[list[float], list[float], list[float]]:
+    """Cut along ``path`` ((F + 1, 3) blade tip per frame) and lift. Returns the cutting
+    frames' ms; the finish's ms in each frame it takes (the lift call first; one entry when
+    ``wait``); and the whole frames' ms while it runs."""
     scalpel.move_to(path[0], rotation)
     sim.step()
     scalpel.press()
@@ -45,8 +55,14 @@ def _stroke(sim, scalpel, path: np.ndarray, rotation: np.ndarray) -> tuple[list[
         sim.step()
         times.append(sum(sim.timers.values()))
     start = time.perf_counter()
-    scalpel.lift()
-    return times, 1e3 * (time.perf_counter() - start)
+    scalpel.lift(wait=wait)
+    finish = [1e3 * (time.perf_counter() - start)]
+    frames = []
+    while sim.finishing:
+        sim.step()
+        finish.append(sim.timers["finishing"])
+        frames.append(sum(sim.timers.values()))
+    return times, finish, frames
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -56,6 +72,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--spheres", type=int, default=500)
     parser.add_argument("--spacing", type=float, default=0.005)
     parser.add_argument("--depth", type=float, default=0.02)
+    parser.add_argument(
+        "--wait", action="store_true", help="finish each stroke at the lift (lift(wait=True))"
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
 
@@ -85,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
 
     t = np.linspace(0.0, 1.0, 61)
     straight = path(np.column_stack([centre[0] - 0.05 + 0.1 * t, np.full_like(t, centre[2])]))
-    cut_first, finish_first = _stroke(sim, scalpel, straight, rotation)
+    cut_first, finish_first, during_first = _stroke(sim, scalpel, straight, rotation, args.wait)
     peak = sim.stroke_peak_nodes[-1] if sim.stroke_peak_nodes else 0
     angle = 0.5 * np.pi * t
     radius = 0.05
@@ -97,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
             ]
         )
     )
-    cut_second, finish_second = _stroke(sim, scalpel, curved, rotation)
+    cut_second, finish_second, during_second = _stroke(sim, scalpel, curved, rotation, args.wait)
     peak = max(peak, sim.stroke_peak_nodes[-1] if sim.stroke_peak_nodes else 0)
     sim.step(30)
     after = _frames(sim, 60)
@@ -108,8 +127,10 @@ def main(argv: list[str] | None = None) -> int:
         "node_spacing_m": args.spacing,
         "cut_frame_ms_median": float(np.median(cutting)),
         "cut_frame_ms_max": float(cutting.max()),
-        "stroke_finish_ms": float(max(finish_first, finish_second)),
-        "stroke_finish_ms_each": [finish_first, finish_second],
+        "stroke_finish_ms": float(max(finish_first + finish_second)),
+        "stroke_finish_total_ms": [sum(finish_first), sum(finish_second)],
+        "stroke_finish_frames": [len(finish_first), len(finish_second)],
+        "finish_frame_ms_max": float(max(during_first + during_second, default=0.0)),
         "peak_nodes": peak,
         "uncut_frame_ms_median": float(np.median(uncut)),
         "after_cut_frame_ms_median": float(np.median(after)),

@@ -9,7 +9,7 @@ the cut organ, which the simulation then continues with.
 
 from __future__ import annotations
 
-import time
+from collections.abc import Iterator
 from dataclasses import replace
 from typing import TYPE_CHECKING
 
@@ -18,7 +18,7 @@ import numpy as np
 from metacut.errors import SimulationError
 from metacut.model.body import BodyModel
 from metacut.sim.cutting.cutter import BLADE_SEGMENTS, Cutter
-from metacut.sim.cutting.finish import finish_stroke, split_crossed
+from metacut.sim.cutting.finish import finish_stages, split_crossed
 from metacut.sim.cutting.node_region import COUPLING_SLOTS, NodeRegion
 
 if TYPE_CHECKING:
@@ -54,6 +54,7 @@ def warm_up_cutting() -> None:
     _warmed_up = True
     import trimesh
 
+    from metacut.geometry import swept_surface
     from metacut.geometry.regions import Box
     from metacut.io.surface_mesh import SurfaceMesh
     from metacut.model.builder import build_organ
@@ -81,6 +82,15 @@ def warm_up_cutting() -> None:
         sim.step()
     scalpel.lift()
     sim.step()
+    # the threaded swept-surface queries, which only large queries take (a finish's boundary
+    # samples on a big organ): their first use cost 70 ms in the SOFA liver bench's first lift
+    sweep = sim._cutter.sweep
+    points = np.zeros((1, 3))
+    last = sweep.triangle_count
+    swept_surface.segments_cross_parallel(sweep.triangles, sweep.grid, points, points, 0, last)
+    swept_surface.distances_to_surface_parallel(
+        sweep.triangles, sweep.grid, points, 0, last, 1.0, 1
+    )
 
 
 def blade_polyline(position: np.ndarray, rotation: np.ndarray, length: float) -> np.ndarray:
@@ -205,9 +215,14 @@ def begin_stroke(sim: Simulation, scalpel: Scalpel) -> Stroke:
     return stroke
 
 
-def end_stroke(sim: Simulation, stroke: Stroke) -> float:
-    """Finish ``stroke``: the cut organ replaces the current one. Returns the seconds taken."""
-    start = time.perf_counter()
+def end_stroke_stages(sim: Simulation, stroke: Stroke) -> Iterator[None]:
+    """Finish ``stroke`` in stages, yielding between them; the last one puts the cut organ in
+    place. Between stages the simulation may step: the stroke's nodes go on moving (the
+    blade is lifted), and the cut organ takes their positions when it is put in place.
+
+    Stages: the crossed spheres' material to nodes; each node group's re-sphering; the new
+    spheres' fit and links; the skin binding; the new body and solver; the pins' holds; the
+    swap."""
     region = stroke.region
     state = sim.state
     model = region.model
@@ -216,28 +231,24 @@ def end_stroke(sim: Simulation, stroke: Stroke) -> float:
     extents = model.sphere_points[:, 1:].ravel()
     # Spheres whose own points lie across a cut (the blade went through their ball), held
     # ones too: the stroke is over, and graspers re-close on the cut organ.
-    across = stroke.cutter.crosses(rest[centres], rest[extents]).reshape(-1, 4).any(axis=1)
-    crossed = np.flatnonzero((region.crossed | across) & ~region.dead)
     cutter = stroke.cutter
+    across = cutter.crosses(rest[centres], rest[extents]).reshape(-1, 4).any(axis=1)
+    crossed = np.flatnonzero((region.crossed | across) & ~region.dead)
     if crossed.size:
         whole, sites = split_crossed(region, crossed, cutter.crosses)
         region.absorb(
             whole, state.point_positions, state.point_velocities, state.sphere_rotations, sites
         )
-    finished = finish_stroke(
-        sim.organ,
-        region,
-        state.point_positions,
-        state.point_velocities,
-        cutter.crosses,
-        cutter.sweep.triangles.copy(),
-        sim._rebind_vertices,
+        sim.solver.refresh()
+    yield
+    finished = yield from finish_stages(
+        sim.organ, region, cutter.crosses, cutter.sweep.triangles.copy(), sim._rebind_vertices
     )
+    sim.solver.refresh()
     cutter.stroke += 1
-    sim._continue_with(finished)
+    yield from sim._continue_stages(finished, region)
     if not np.isfinite(sim.state.point_positions).all():
         raise SimulationError("the cut organ's new state is not finite")
-    return time.perf_counter() - start
 
 
 def renew_if_full(sim: Simulation, stroke: Stroke) -> bool:

@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
-from dataclasses import replace
+from collections.abc import Generator, Iterator, Sequence
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from metacut.errors import SimulationError
-from metacut.geometry.regions import REGION_TYPES, Region, SurfaceSpot
+from metacut.geometry.regions import REGION_TYPES, Region, SurfaceSpot, held_material_stages
 from metacut.geometry.skin_binding import bind_skin
 from metacut.geometry.surface_query import SurfaceQuery
 from metacut.geometry.swept_surface import SweptSurface
@@ -30,12 +30,13 @@ from metacut.scalpel import (
     Stroke,
     begin_stroke,
     blade_polyline,
-    end_stroke,
+    end_stroke_stages,
     renew_if_full,
     warm_up_cutting,
 )
 from metacut.sim.cutting.cutter import Cutter
-from metacut.sim.cutting.finish import Finished, cut_link_mask
+from metacut.sim.cutting.finish import Finished, cut_link_mask, finished_points
+from metacut.sim.cutting.node_region import NodeRegion
 from metacut.sim.cutting.pieces import Piece, body_pieces
 from metacut.sim.skinning import (
     eval_skin,
@@ -287,12 +288,19 @@ class Scalpel(Tool):
         self._sim._begin_stroke(self)
         self._pressed = True
 
-    def lift(self) -> None:
-        """End the stroke: its nodes turn back into spheres (the cut organ)."""
+    def lift(self, wait: bool = True) -> None:
+        """End the stroke: its nodes turn back into spheres (the cut organ).
+
+        Args:
+            wait: finish now (the cut organ is in place on return). False hands the finish to
+                the coming frames, a stage each (``Simulation.finishing`` until it is in
+                place), so that no frame stalls for the whole of it; pressing again, a new pin
+                or load, ``pieces()`` or ``reset()`` completes it first.
+        """
         if not self._pressed:
             return
         self._pressed = False
-        self._sim._end_stroke(self)
+        self._sim._end_stroke(self, wait)
         self.strokes += 1
 
     def blade(self) -> np.ndarray:
@@ -301,6 +309,15 @@ class Scalpel(Tool):
         return blade_polyline(
             control.tool_positions[self.index], control.tool_rotations[self.index], self.length
         )
+
+
+@dataclass(frozen=True, eq=False)
+class _PreparedOrgan:
+    """An organ's body (point links across its cuts off), swept surface and solver."""
+
+    model: BodyModel
+    cut_sweep: SweptSurface | None
+    solver: SolverXPBD
 
 
 class Simulation:
@@ -350,9 +367,16 @@ class Simulation:
         self.tools: list[Tool] = []
         self.frame = 0
         self.load_work = 0.0
-        self.timers: dict[str, float] = {"instruments": 0.0, "solver": 0.0, "skinning": 0.0}
+        self.timers: dict[str, float] = {
+            "instruments": 0.0,
+            "solver": 0.0,
+            "skinning": 0.0,
+            "finishing": 0.0,
+        }
         self._cutter: Cutter | None = None
         self._stroke: Stroke | None = None
+        # a stroke whose finish lift(wait=False) handed to the coming frames, and its stages
+        self._finishing: tuple[Stroke, Iterator[None]] | None = None
         self._surface_query: SurfaceQuery | None = None
         self.stroke_seconds: list[float] = []
         self.stroke_peak_nodes: list[int] = []
@@ -362,29 +386,49 @@ class Simulation:
         normals = self.state.surface_normals
         self._backup: BodyState = rest_state(self.model, self._rest_vertices, normals)
 
-    def _load_organ(self, organ: Organ) -> None:
-        """Model, solver, rest state and skin binding of ``organ``."""
-        self.organ = organ
+    def _prepare_organ(self, organ: Organ) -> _PreparedOrgan:
+        """The body and solver of ``organ`` (rest data only; nothing of this simulation
+        changes), with the point links that cross its cuts switched off."""
+        stages = self._prepare_stages(organ)
+        while True:
+            try:
+                next(stages)
+            except StopIteration as done:
+                return done.value
+
+    def _prepare_stages(self, organ: Organ) -> Generator[None, None, _PreparedOrgan]:
+        """:meth:`_prepare_organ` in stages: the body; its cut links and the solver."""
         settings = self._settings
-        self._free_model = build_body(
+        model = build_body(
             organ,
             self.material,
             laplacian_weight=settings["laplacian_weight"],
             volume_preservation=settings["volume_preservation"],
         )
-        self._cut_sweep: SweptSurface | None = None
+        yield
+        cut_sweep = None
         if len(organ.cut_triangles):
-            self._cut_sweep = SweptSurface()
-            self._cut_sweep.append_triangles(organ.cut_triangles, 0)
-            across = cut_link_mask(self._free_model, self._crosses_cuts)
-            self._free_model.link_compliances[across] = np.inf
-        self.model: BodyModel = self._free_model
-        self.solver = SolverXPBD(
-            self.model,
+            cut_sweep = SweptSurface()
+            cut_sweep.append_triangles(organ.cut_triangles, 0)
+            model.link_compliances[cut_link_mask(model, cut_sweep.segments_cross)] = np.inf
+        solver = SolverXPBD(
+            model,
             substeps=settings["substeps"],
             iterations=settings["iterations"],
             global_volume=settings["volume_preservation"],
         )
+        return _PreparedOrgan(model, cut_sweep, solver)
+
+    def _load_organ(self, organ: Organ, prepared: _PreparedOrgan | None = None) -> None:
+        """Model, solver, rest state and skin binding of ``organ`` (``prepared`` by
+        :meth:`_prepare_organ` beforehand, or now)."""
+        if prepared is None:
+            prepared = self._prepare_organ(organ)
+        self.organ = organ
+        self._free_model = prepared.model
+        self._cut_sweep: SweptSurface | None = prepared.cut_sweep
+        self.model: BodyModel = self._free_model
+        self.solver = prepared.solver
         surface = organ.surface
         self._faces = np.ascontiguousarray(surface.faces, dtype=np.int64)
         self._rest_vertices = np.ascontiguousarray(surface.vertices, dtype=np.float64)
@@ -464,6 +508,7 @@ class Simulation:
             compliance: 0 for a hard pin, else the pin's compliance as a whole, m/N: pulled by
                 a force F it gives way by about F * compliance.
         """
+        self._settle()
         if sum(choice is not None for choice in (region, spheres, points)) != 1:
             raise SimulationError(
                 "pin needs exactly one of region=Box(...)/Balls(...)/SurfaceSpot(...), "
@@ -511,6 +556,7 @@ class Simulation:
             SimulationError: the force is not 3 finite numbers, or the region holds no surface
                 vertex (spot) or no material point (box, balls).
         """
+        self._settle()
         region = _region(region, "load")
         force = _vector("load force", force)
         if isinstance(region, SurfaceSpot):
@@ -715,6 +761,7 @@ class Simulation:
     # -- cutting --------------------------------------------------------------------------
 
     def _begin_stroke(self, scalpel: Scalpel) -> None:
+        self._settle()
         if self._stroke is not None:
             raise SimulationError(
                 "another scalpel stroke is running; lift() that scalpel before pressing this one"
@@ -741,38 +788,100 @@ class Simulation:
         self._backup = rest_state(self.model, self._rest_vertices, state.surface_normals)
         self._rebuild_loads()
 
-    def _end_stroke(self, scalpel: Scalpel) -> None:
+    def _end_stroke(self, scalpel: Scalpel, wait: bool = True) -> None:
         stroke = self._stroke
         if stroke is None or stroke.scalpel is not scalpel:
             return
         self._stroke = None
         self.stroke_peak_nodes.append(stroke.peak_nodes)
-        self.stroke_seconds.append(end_stroke(self, stroke))
         self.state.tool_forces[scalpel.index] = 0.0
+        stages = end_stroke_stages(self, stroke)
+        self._finishing = (stroke, stages)
+        self.stroke_seconds.append(0.0)
+        if wait:
+            self._settle()
+        else:
+            self._finish_stage()
 
-    def _continue_with(self, finished: Finished) -> None:
+    @property
+    def finishing(self) -> bool:
+        """Whether a stroke's finish is still running over the coming frames
+        (``Scalpel.lift(wait=False)``)."""
+        return self._finishing is not None
+
+    def _finish_stage(self) -> None:
+        """Run the next stage of the pending finish (its seconds add to the stroke's)."""
+        if self._finishing is None:
+            return
+        start = time.perf_counter()
+        try:
+            next(self._finishing[1])
+        except StopIteration:
+            self._finishing = None
+        finally:
+            self.stroke_seconds[-1] += time.perf_counter() - start
+
+    def _settle(self) -> None:
+        """Complete a pending finish now."""
+        while self._finishing is not None:
+            self._finish_stage()
+
+    def _continue_stages(self, finished: Finished, region: NodeRegion) -> Iterator[None]:
+        """Go on with the cut organ, in stages: its body and solver; each region pin's held
+        material, then their holds; the swap, with the nodes' positions and velocities at that
+        moment."""
+        prepared = yield from self._prepare_stages(finished.organ)
+        yield
+        model = prepared.model
+        for pin in self.pins:
+            if pin.region is not None:  # the held material first, into the cache
+                centres = model.point_rest_positions[model.sphere_centre_points]
+                yield from held_material_stages(
+                    pin.region, centres, model.sphere_rest_radii, self._held_cache
+                )
+                yield
+        holds = [
+            None
+            if pin.region is None
+            else region_hold(prepared.model, pin.region, self._held_cache)
+            for pin in self.pins
+        ]
+        yield
+        positions, velocities = finished_points(
+            region, finished, self.state.point_positions, self.state.point_velocities
+        )
+        self._continue_with(finished, prepared, holds, positions, velocities)
+
+    def _continue_with(
+        self,
+        finished: Finished,
+        prepared: _PreparedOrgan,
+        holds: list[Hold | None],
+        positions: np.ndarray,
+        velocities: np.ndarray,
+    ) -> None:
         """Go on with the cut organ: new model, solver and skin; the same time, tools, pins
-        and loads; point positions and velocities from the stroke's end."""
+        and loads; point positions and velocities (the new sphere order's, (5 S, 3))."""
         old_solver = self.solver
         time_now = self.state.time
         forces = self.state.tool_forces
         torques = self.state.tool_torques
         survivors = finished.survivors
         old_spheres = self.model.point_spheres
-        self._load_organ(finished.organ)
+        self._load_organ(finished.organ, prepared)
         self.solver.carry_poses(old_solver)
         state = self.state
         order = self.model.sphere_points.ravel()
-        state.point_positions[order] = finished.point_positions
-        state.point_velocities[order] = finished.point_velocities
+        state.point_positions[order] = positions
+        state.point_velocities[order] = velocities
         state.time = time_now
         state.tool_forces = forces
         state.tool_torques = torques
         self.solver.update_frames(state)
         self._backup = rest_state(self.model, self._rest_vertices, state.surface_normals)
-        for pin in self.pins:
-            if pin.region is not None:
-                pin.hold = region_hold(self.model, pin.region, self._held_cache)
+        for pin, hold in zip(self.pins, holds, strict=True):
+            if hold is not None:
+                pin.hold = hold
             else:
                 spheres = old_spheres[pin.hold.points]
                 held = survivors[spheres[spheres >= 0]]
@@ -800,12 +909,6 @@ class Simulation:
         self._rebuild_loads()
         self._skin()
 
-    def _crosses_cuts(self, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
-        """(M,) bool rest segments that cross a surface a scalpel swept in this organ."""
-        if self._cut_sweep is None or len(starts) == 0:
-            return np.zeros(len(starts), dtype=bool)
-        return self._cut_sweep.segments_cross(starts, ends)
-
     def _rebind_vertices(self, organ: Organ, vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Skin binding of the rest ``vertices`` to ``organ``'s spheres that they see, neither
         through the surface nor across a swept surface."""
@@ -825,6 +928,7 @@ class Simulation:
         """The connected pieces of the organ (``metacut.sim.cutting.pieces.Piece``): the
         spheres and, during a stroke, the node slots of each, its mass and rest volume (mass
         over density), largest first."""
+        self._settle()
         stroke = self._stroke
         if stroke is None:
             return body_pieces(self._free_model)
@@ -844,6 +948,11 @@ class Simulation:
 
     def _step_once(self) -> None:
         start = time.perf_counter()
+        finishing = self._finishing
+        self._finish_stage()
+        # the stroke whose finish is still running: its nodes move, no tissue is cut
+        region = finishing[0].region if finishing and self._finishing else None
+        begun = time.perf_counter()
         self._backup.copy_points_from(self.state)
         stroke = self._stroke
         if stroke is not None:
@@ -854,6 +963,8 @@ class Simulation:
         if stroke is not None:
             stroke.region.follow(self.state.point_positions)
             self.state.tool_forces[stroke.scalpel.index] = stroke.force
+        elif region is not None:
+            region.follow(self.state.point_positions)
         problem = self._check()
         solved = time.perf_counter()
         if problem is not None:
@@ -874,9 +985,10 @@ class Simulation:
         renewed = stroke is not None and renew_if_full(self, stroke)
         renewing = time.perf_counter() - done if renewed else 0.0
         self.timers = {
-            "instruments": 1e3 * (instruments - start + renewing),
+            "instruments": 1e3 * (instruments - begun + renewing),
             "solver": 1e3 * (solved - instruments),
             "skinning": 1e3 * (done - solved),
+            "finishing": 1e3 * (begun - start),
         }
 
     def _skin(self) -> None:
@@ -941,6 +1053,7 @@ class Simulation:
 
     def reset(self) -> None:
         """Back to rest: rest positions, zero velocity, graspers open, pins at rest; tools stay."""
+        self._settle()
         for tool in self.tools:
             if isinstance(tool, Grasper):
                 tool.grasped_points = np.zeros(0, dtype=np.int64)

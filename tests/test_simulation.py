@@ -20,7 +20,8 @@ def test_read_out_shapes_units_and_stage_timers(organ):
     assert grasper.force.shape == (3,) and np.all(grasper.force == 0.0)
     sim.step(2)
     assert sim.frame == 2 and sim.time == pytest.approx(2.0 / 60.0)
-    assert set(sim.timers) == {"instruments", "solver", "skinning"}
+    assert set(sim.timers) == {"instruments", "solver", "skinning", "finishing"}
+    assert sim.timers["finishing"] < 0.1  # no stroke finishing: next to nothing
     assert all(t >= 0.0 for t in sim.timers.values())
     assert sim.surface_vertices().shape == organ.surface.vertices.shape
     normals = sim.surface_normals()

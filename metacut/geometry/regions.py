@@ -8,7 +8,7 @@ model layer turns these into what a pin holds (``metacut.model.pin_hold``).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Generator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -186,7 +186,22 @@ REGION_TYPES = (Box, Balls, SurfaceSpot)
 def held_material(
     region: Region, centres: np.ndarray, radii: np.ndarray, cache: dict | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The spheres' material inside ``region``, sphere by sphere.
+    """The spheres' material inside ``region``, sphere by sphere (:func:`held_material_stages`
+    at once)."""
+    stages = held_material_stages(region, centres, radii, cache)
+    while True:
+        try:
+            next(stages)
+        except StopIteration as done:
+            return done.value
+
+
+def held_material_stages(
+    region: Region, centres: np.ndarray, radii: np.ndarray, cache: dict | None = None
+) -> Generator[None, None, tuple[np.ndarray, np.ndarray]]:
+    """The spheres' material inside ``region``, sphere by sphere, in stages (the generator
+    yields after the samples' owners and after their test against the region, and returns
+    the result).
 
     The material is the union of the balls, split between them by their power cells (the
     partition that gives the spheres their masses, ``metacut.geometry.sphere_mass``): a grid
@@ -238,10 +253,12 @@ def held_material(
         np.ascontiguousarray(radii[near], dtype=np.float64),
         cell_owner,
     )
+    yield
     cells = np.flatnonzero(cell_owner >= 0)
     index = np.stack(np.unravel_index(cells, tuple(shape)), axis=1)
     grid = lower + spacing * (index + 0.5)
     inside = region.contains(grid)
+    yield
     grid, owner = grid[inside], near[cell_owner[cells[inside]]]
     counts = np.bincount(owner, minlength=len(radii))
     volumes = counts * spacing**3

@@ -350,10 +350,14 @@ class SweptSurface:
         if not max_distance >= 0.0:
             raise SimulationError(f"max_distance must be a number >= 0 m, got {max_distance!r}")
         first, last = self._range(triangle_range)
-        kernel = (
-            distances_to_surface_parallel if len(points) >= PARALLEL_MIN else distances_to_surface
+        if len(points) < PARALLEL_MIN:
+            return distances_to_surface(
+                self._triangles, self.grid, points, first, last, float(max_distance)
+            )
+        blocks = min(len(points), 8 * get_num_threads())
+        return distances_to_surface_parallel(
+            self._triangles, self.grid, points, first, last, float(max_distance), blocks
         )
-        return kernel(self._triangles, self.grid, points, first, last, float(max_distance))
 
     def _range(self, triangle_range: range | None) -> tuple[int, int]:
         if triangle_range is None:
@@ -922,13 +926,14 @@ def distances_to_surface(triangles, grid, points, first, last, max_distance):
 
 
 @njit(cache=True, parallel=True)
-def distances_to_surface_parallel(triangles, grid, points, first, last, max_distance):
-    """:func:`distances_to_surface` over threads (for M above ``PARALLEL_MIN``)."""
+def distances_to_surface_parallel(triangles, grid, points, first, last, max_distance, blocks):
+    """:func:`distances_to_surface` over threads (for M above ``PARALLEL_MIN``), in
+    ``blocks`` blocks of points (a few per thread; counted by the caller, since a kernel that
+    asks numba for the thread count cannot be cached and compiles in every process)."""
     out = np.full(points.shape[0], np.inf)
-    if last <= first:
+    if last <= first or blocks < 1:
         return out
     count = points.shape[0]
-    blocks = min(count, 8 * get_num_threads())
     for b in prange(blocks):
         _distances_block(
             triangles,

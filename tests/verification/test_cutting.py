@@ -25,9 +25,11 @@ def box() -> mc.Organ:
     return box_organ(LENGTH, HEIGHT, WIDTH, spheres=120)
 
 
-def _through_cut(sim: mc.Simulation, frames: int = 20, below: float = 0.03) -> mc.Scalpel:
+def _through_cut(
+    sim: mc.Simulation, frames: int = 20, below: float = 0.03, wait: bool = True
+) -> mc.Scalpel:
     """A vertical blade from ``below`` under the box to 3 cm over it sweeps across its width
-    at x = CUT_X."""
+    at x = CUT_X (``wait``: as ``Scalpel.lift``)."""
     scalpel = sim.add_scalpel(length=HEIGHT + 0.03 + below)
     start = np.array([CUT_X, -0.5 * HEIGHT - below, -0.5 * WIDTH - 0.01])
     scalpel.move_to(start)
@@ -36,7 +38,7 @@ def _through_cut(sim: mc.Simulation, frames: int = 20, below: float = 0.03) -> m
     for frame in range(frames):
         scalpel.move_to(start + np.array([0.0, 0.0, (WIDTH + 0.02) * (frame + 1) / frames]))
         sim.step()
-    scalpel.lift()
+    scalpel.lift(wait=wait)
     return scalpel
 
 
@@ -45,6 +47,39 @@ def test_a_planar_through_cut_makes_two_pieces_with_no_link_across(box: mc.Organ
     _through_cut(sim)
     assert_two_pieces_split_by_plane(sim, box, CUT_X)
     assert sim.organ.cut_triangles.shape[0] > 0
+
+
+def test_a_finish_spread_over_frames_gives_the_same_cut_organ(box: mc.Organ) -> None:
+    """``lift(wait=False)``: the finish runs a stage per frame while the nodes go on moving;
+    the cut organ is the one a waiting lift makes, array for array, and the swap sets
+    nothing moving (the box is cut at rest, with no gravity)."""
+    waited = mc.Simulation(box, gravity=(0.0, 0.0, 0.0))
+    _through_cut(waited)
+    sim = mc.Simulation(box, gravity=(0.0, 0.0, 0.0))
+    _through_cut(sim, wait=False)
+    stages = 1
+    while sim.finishing:
+        sim.step()
+        stages += 1
+    assert stages >= 6
+    for name in ("sphere_centers", "sphere_radii", "sphere_masses", "link_pairs", "skin_weights"):
+        np.testing.assert_array_equal(getattr(sim.organ, name), getattr(waited.organ, name))
+    mass = box.sphere_masses.sum()
+    assert abs(sim.model.point_masses.sum() - mass) <= 1e-12 * mass
+    assert len(sim.pieces()) == 2
+    sim.step(10)
+    assert float(np.linalg.norm(sim.state.point_velocities, axis=1).max()) < 1e-6
+
+
+def test_pressing_during_a_spread_finish_completes_it_first(box: mc.Organ) -> None:
+    sim = mc.Simulation(box, gravity=(0.0, 0.0, 0.0))
+    scalpel = _through_cut(sim, wait=False)
+    assert sim.finishing
+    scalpel.press()
+    assert not sim.finishing
+    assert sim.organ.cut_triangles.shape[0] > 0
+    scalpel.lift()
+    assert len(sim.pieces()) == 2
 
 
 def test_after_the_stroke_the_rest_state_is_stress_free(box: mc.Organ) -> None:

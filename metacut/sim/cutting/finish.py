@@ -11,7 +11,7 @@ coordinates all come from rest positions, so the new rest state is stress-free.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Generator
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -57,22 +57,20 @@ LONELY_CANDIDATES = 9
 
 @dataclass(frozen=True, eq=False)
 class Finished:
-    """A stroke's result.
+    """A stroke's result, in rest coordinates.
 
     Attributes:
         organ: the cut organ (new spheres, links, skin binding, swept surface).
         survivors: (S_old,) int64 new index of each old sphere, -1 for those re-sphered.
         new_spheres: (M,) int64 indices of the spheres made from nodes.
-        point_positions, point_velocities: (5 S_new, 3) current positions and velocities of the
-            new spheres' points in the new sphere order (centre, then its four extent points,
-            as ``metacut.model.body`` places them at rest), m and m/s.
+        donors: (N,) int64 the node slots whose displacement field places the new spheres'
+            points (:func:`finished_points`).
     """
 
     organ: Organ
     survivors: np.ndarray
     new_spheres: np.ndarray
-    point_positions: np.ndarray
-    point_velocities: np.ndarray
+    donors: np.ndarray
 
 
 def node_groups(region: NodeRegion) -> tuple[np.ndarray, np.ndarray, int]:
@@ -96,22 +94,22 @@ def node_groups(region: NodeRegion) -> tuple[np.ndarray, np.ndarray, int]:
     return active, labels, int(count)
 
 
-def finish_stroke(
+def finish_stages(
     organ: Organ,
     region: NodeRegion,
-    positions: np.ndarray,
-    velocities: np.ndarray,
     crosses: Callable[[np.ndarray, np.ndarray], np.ndarray],
     sweep_triangles: np.ndarray,
     rebind: Callable[[Organ, np.ndarray], tuple[np.ndarray, np.ndarray]],
-) -> Finished:
-    """The organ after the stroke whose nodes are in ``region``.
+) -> Generator[None, None, Finished]:
+    """The organ after the stroke whose nodes are in ``region``, in stages: the generator
+    yields between them (each group's re-sphering, the new spheres' fit and links, the skin)
+    and returns the :class:`Finished` result. Past its first stage (which gives isolated
+    lumps' mass to nodes) it reads rest data only, so the nodes may go on moving between
+    stages.
 
     Args:
         organ: the organ the stroke started from.
         region: its nodes and the edits made (the crossed spheres must already be absorbed).
-        positions, velocities: (P, 3) current point positions and velocities (sphere points,
-            then node slots).
         crosses: (starts, ends) -> bool mask of rest segments crossing any swept surface.
         sweep_triangles: (T, 3, 3) every swept triangle so far (rest), m.
         rebind: (new organ, vertices to rebind) -> their skin indices and weights.
@@ -152,6 +150,7 @@ def finish_stroke(
         radii.append(r)
         masses.append(m)
         donors.append(slots)
+        yield
     centres_all = np.concatenate(centres)
     radii_all = np.concatenate(radii)
     masses_all = np.concatenate(masses)
@@ -176,6 +175,7 @@ def finish_stroke(
     new_first = int(kept[:new_first].sum())
     new_spheres = np.arange(new_first, len(radii_all), dtype=np.int64)
     links = _links(organ, region, survivors, centres_all, radii_all, new_spheres, crosses)
+    yield
     offsets, neighbors = adjacency_csr(links, len(radii_all))
     shells = _shells(links, len(radii_all))
     lengths = np.linalg.norm(centres_all[links[:, 0]] - centres_all[links[:, 1]], axis=1)
@@ -199,6 +199,7 @@ def finish_stroke(
         cut_triangles=sweep_triangles,
         link_diagonals=_kept_diagonals(model.link_diagonals, organ.link_pairs, survivors, links),
     )
+    yield
     vertices = np.flatnonzero(lost.any(axis=1) | _bound_across(cut, crosses))
     if vertices.size:
         indices, weights = rebind(cut, vertices)
@@ -208,10 +209,28 @@ def finish_stroke(
         skin_indices[vertices] = indices[:, :width]
         skin_weights[vertices] = weights[:, :width]
         cut = replace(cut, skin_sphere_indices=skin_indices, skin_weights=skin_weights)
-    point_positions, point_velocities = _new_points(
-        region, positions, velocities, survivors, centres_all, radii_all, new_spheres, donors
+    slots = np.concatenate(donors) if donors else np.zeros(0, dtype=np.int64)
+    return Finished(cut, survivors, new_spheres, slots)
+
+
+def finished_points(
+    region: NodeRegion, finished: Finished, positions: np.ndarray, velocities: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(5 S_new, 3) current positions and velocities (m, m/s) of the cut organ's points in its
+    sphere order (centre, then the four extent points, as ``metacut.model.body`` places them
+    at rest), from the stroke's (P, 3) ``positions`` and ``velocities`` (sphere points, then
+    node slots): old spheres keep theirs, new ones follow the nodes' displacement field."""
+    organ = finished.organ
+    return _new_points(
+        region,
+        positions,
+        velocities,
+        finished.survivors,
+        organ.sphere_centers,
+        organ.sphere_radii,
+        finished.new_spheres,
+        finished.donors,
     )
-    return Finished(cut, survivors, new_spheres, point_positions, point_velocities)
 
 
 def split_crossed(
@@ -585,7 +604,7 @@ def _new_points(
     centres: np.ndarray,
     radii: np.ndarray,
     new_spheres: np.ndarray,
-    donors: list[np.ndarray],
+    slots: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Current positions and velocities of every point of the cut organ's body."""
     model = region.model
@@ -607,7 +626,6 @@ def _new_points(
     new_x[survivors[old]] = moved
     new_v[survivors[old]] = velocities[model.sphere_points[old]]
     if new_spheres.size:
-        slots = np.concatenate(donors)
         points = region.node_points[slots]
         gradients = region.deformation_gradients(positions, slots)
         rest = model.point_rest_positions[points]
