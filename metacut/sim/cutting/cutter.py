@@ -10,7 +10,7 @@ from metacut.geometry.surface_query import SurfaceQuery
 from metacut.geometry.swept_surface import SweptSurface
 from metacut.model.body import BodyModel
 from metacut.model.organ import Organ
-from metacut.sim.cutting.node_region import NodeRegion
+from metacut.sim.cutting.node_region import NodeRegion, polar_rotations
 from metacut.sim.cutting.site_lattice import SiteLattice, build_site_lattice
 
 #: Blade samples (segments of the blade polyline) per frame.
@@ -112,7 +112,7 @@ class Cutter:
             used = np.unique(nearest[nearest >= first_node])
             if used.size:
                 slots = np.flatnonzero(region.node_active)[used - first_node]
-                frame[used] = _rotations(region.deformation_gradients(positions, slots))
+                frame[used] = polar_rotations(region.deformation_gradients(positions, slots))
         local = np.einsum("bkji,bkj->bki", frame[nearest], blade[:, None, :] - x[nearest])
         return np.einsum("bk,bki->bi", weight, rest[nearest] + local)
 
@@ -123,13 +123,3 @@ class Cutter:
         ok = np.all((keys >= 0) & (keys < shape), axis=1)
         flat = np.ravel_multi_index(keys[ok].T, self.lattice_shape) if ok.any() else []
         return float(np.count_nonzero(self.lattice_inside[flat])) / len(blade_rest)
-
-
-def _rotations(gradients: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) rotations of the polar decompositions of (N, 3, 3) deformation gradients
-    (the identity where one is degenerate or inverted)."""
-    u, sigma, vt = np.linalg.svd(gradients)
-    rotations = u @ vt
-    bad = (np.linalg.det(rotations) <= 0.0) | (sigma[:, -1] <= 1e-6 * sigma[:, 0])
-    rotations[bad] = np.eye(3)
-    return rotations

@@ -23,7 +23,7 @@ from metacut.geometry.node_lattice import connected_pieces
 from metacut.geometry.sphere_graph import adjacency_csr, laplacian_rest
 from metacut.model.body import EXTENT_DISTANCE, POINTS_PER_SPHERE, TETRAHEDRON, BodyModel
 from metacut.model.organ import Organ
-from metacut.sim.cutting.node_region import NodeRegion
+from metacut.sim.cutting.node_region import NodeRegion, polar_rotations
 
 #: Nodes whose displacement field places a new sphere's point.
 INTERPOLATION_NODES = 8
@@ -343,9 +343,11 @@ def _merge_away(
     crosses: Callable[[np.ndarray, np.ndarray], np.ndarray],
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Drop the spheres that straddle a cut (``straddling`` (S,) bool) and the new ones (from
-    ``new_first`` on) that coincide with an earlier sphere, giving each one's mass to its
-    nearest remaining sphere that it sees (no cut between the centres), so total mass is
-    unchanged. Returns the centres, radii and masses kept and (S,) bool which were."""
+    ``new_first`` on) that coincide with an earlier sphere, sharing each one's mass among the
+    nearest remaining spheres that it sees (no cut between the centres) by their ball
+    volumes, so total mass is unchanged. (All of it to the nearest one it sees made spheres
+    of up to 190 balls of tissue after 140 strokes of bench/cut_soak.py.) Returns the centres,
+    radii and masses kept and (S,) bool which were."""
     count = len(radii)
     keep = ~straddling
     rounded = np.round(centres / 1e-7).astype(np.int64)
@@ -362,10 +364,12 @@ def _merge_away(
     _, near = cKDTree(centres[kept]).query(centres[gone], k=k)
     near = kept[np.asarray(near).reshape(len(gone), k)]
     starts = np.repeat(centres[gone], k, axis=0)
-    blocked = crosses(starts, centres[near.ravel()]).reshape(near.shape)
-    target = near[np.arange(len(gone)), np.argmax(~blocked, axis=1)]
+    seen = ~crosses(starts, centres[near.ravel()]).reshape(near.shape)
+    seen[~seen.any(axis=1), 0] = True  # none seen: the nearest
+    weights = np.where(seen, radii[near] ** 3, 0.0)
+    shares = masses[gone, None] * weights / weights.sum(axis=1, keepdims=True)
     masses = masses.copy()
-    np.add.at(masses, target, masses[gone])
+    np.add.at(masses, near.ravel(), shares.ravel())
     return centres[keep], radii[keep], masses[keep], keep
 
 
@@ -640,9 +644,17 @@ def _new_points(
         weight /= weight.sum(axis=1, keepdims=True)
         offsets = targets[:, None, :] - rest[nearest]
         moved = positions[points][nearest] + np.einsum("tkij,tkj->tki", gradients[nearest], offsets)
-        new_x[new_spheres] = np.einsum("tk,tki->ti", weight, moved).reshape(
-            -1, POINTS_PER_SPHERE, 3
+        placed = np.einsum("tk,tki->ti", weight, moved).reshape(-1, POINTS_PER_SPHERE, 3)
+        # Extent points by the rotation of the field's gradient at the centre, so a new sphere
+        # starts in its rest shape: through F itself, nodes torn at a cut placed them up to 8x
+        # their rest distance (bench/cut_soak.py, stroke 100), and the sphere later blew up.
+        at_centre = weight.reshape(-1, POINTS_PER_SPHERE, k)[:, 0]
+        blend = np.einsum(
+            "sk,skij->sij", at_centre, gradients[nearest.reshape(-1, POINTS_PER_SPHERE, k)[:, 0]]
         )
+        local = rest_points[new_spheres, 1:] - rest_points[new_spheres, :1]
+        placed[:, 1:] = placed[:, :1] + np.einsum("sij,sej->sei", polar_rotations(blend), local)
+        new_x[new_spheres] = placed
         new_v[new_spheres] = np.einsum("tk,tki->ti", weight, velocities[points][nearest]).reshape(
             -1, POINTS_PER_SPHERE, 3
         )

@@ -651,3 +651,13 @@ def _ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
         return np.zeros(0, dtype=np.int64)
     first = np.cumsum(counts) - counts
     return np.repeat(np.asarray(starts, dtype=np.int64) - first, counts) + np.arange(total)
+
+
+def polar_rotations(gradients: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations of the polar decompositions of (N, 3, 3) deformation gradients
+    (the identity where one is degenerate or inverted)."""
+    u, sigma, vt = np.linalg.svd(gradients)
+    rotations = u @ vt
+    bad = (np.linalg.det(rotations) <= 0.0) | (sigma[:, -1] <= 1e-6 * sigma[:, 0])
+    rotations[bad] = np.eye(3)
+    return rotations
