@@ -333,6 +333,13 @@ def test_random_strokes_conserve_mass_and_never_fail(
 
 
 def _check_after_stroke(sim: mc.Simulation, mass: float) -> None:
+    # Every sphere starts from near its rest shape: its extent points within 1.5x their rest
+    # distance from its centre (torn nodes once placed new spheres' points 8x apart).
+    model, x = sim.model, sim.state.point_positions
+    points, rest = model.sphere_points, model.point_rest_positions
+    spans = np.linalg.norm(x[points[:, 1:]] - x[points[:, :1]], axis=2)
+    rest_spans = np.linalg.norm(rest[points[:, 1:]] - rest[points[:, :1]], axis=2)
+    assert (spans / rest_spans).max() < 1.5
     sim.step(5)
     assert abs(sim.model.point_masses.sum() - mass) <= 1e-12 * mass
     assert np.isfinite(sim.state.point_positions).all()
