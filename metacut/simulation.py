@@ -847,8 +847,9 @@ class Simulation:
             for pin in self.pins
         ]
         yield
+        state = self.state
         positions, velocities = finished_points(
-            region, finished, self.state.point_positions, self.state.point_velocities
+            region, finished, state.point_positions, state.point_velocities, state.sphere_rotations
         )
         self._continue_with(finished, prepared, holds, positions, velocities)
 

@@ -214,17 +214,24 @@ def finish_stages(
 
 
 def finished_points(
-    region: NodeRegion, finished: Finished, positions: np.ndarray, velocities: np.ndarray
+    region: NodeRegion,
+    finished: Finished,
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    rotations: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(5 S_new, 3) current positions and velocities (m, m/s) of the cut organ's points in its
     sphere order (centre, then the four extent points, as ``metacut.model.body`` places them
     at rest), from the stroke's (P, 3) ``positions`` and ``velocities`` (sphere points, then
-    node slots): old spheres keep theirs, new ones follow the nodes' displacement field."""
+    node slots) and its spheres' (S_old, 3, 3) ``rotations``: old spheres keep theirs (one the
+    blade went through takes its rest shape, turned by its rotation), new ones follow the
+    nodes' displacement field."""
     organ = finished.organ
     return _new_points(
         region,
         positions,
         velocities,
+        rotations,
         finished.survivors,
         organ.sphere_centers,
         organ.sphere_radii,
@@ -604,6 +611,7 @@ def _new_points(
     region: NodeRegion,
     positions: np.ndarray,
     velocities: np.ndarray,
+    rotations: np.ndarray,
     survivors: np.ndarray,
     centres: np.ndarray,
     radii: np.ndarray,
@@ -624,11 +632,19 @@ def _new_points(
     new_v = np.empty((count, POINTS_PER_SPHERE, 3))
     old = np.flatnonzero(survivors >= 0)
     moved = positions[model.sphere_points[old]]
-    # a sphere shrunk by split_crossed: its extent points move in toward its centre
-    scales = region.radius_scales[old][:, None, None]
-    moved[:, 1:] = moved[:, :1] + scales * (moved[:, 1:] - moved[:, :1])
+    speeds = velocities[model.sphere_points[old]]
+    # A sphere the blade went through (its own links cut, so its points drifted apart: one
+    # came out 6.6x its rest size at stroke 129 of bench/cut_soak.py) takes its rest shape,
+    # turned by its rotation and moving with its centre.
+    through = np.flatnonzero(region.crossed[old] | (region.radius_scales[old] != 1.0))
+    if through.size:
+        local = rest_points[survivors[old[through]], 1:] - rest_points[survivors[old[through]], :1]
+        moved[through, 1:] = moved[through, :1] + np.einsum(
+            "sij,sej->sei", rotations[old[through]], local
+        )
+        speeds[through, 1:] = speeds[through, :1]
     new_x[survivors[old]] = moved
-    new_v[survivors[old]] = velocities[model.sphere_points[old]]
+    new_v[survivors[old]] = speeds
     if new_spheres.size:
         points = region.node_points[slots]
         gradients = region.deformation_gradients(positions, slots)
