@@ -13,7 +13,8 @@ The lift hands the finish to the coming frames (``lift(wait=False)``, as a real-
 does): ``stroke_finish_ms`` is the most finishing work in one frame (the lift call or a
 stage), ``finish_frame_ms_max`` the longest whole frame meanwhile, ``stroke_finish_total_ms``
 and ``stroke_finish_frames`` each finish's sum and frame count. ``--wait`` finishes at the
-lift instead (one entry per stroke).
+lift instead (one entry per stroke). The garbage collector is frozen once the simulation is
+set up (``gc.freeze()``, docs/cutting.md); ``--no-gc-freeze`` leaves it.
 
 Prints one JSON object with ``--json``; never asserts.
 """
@@ -21,6 +22,7 @@ Prints one JSON object with ``--json``; never asserts.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import resource
 import time
@@ -75,6 +77,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--wait", action="store_true", help="finish each stroke at the lift (lift(wait=True))"
     )
+    parser.add_argument(
+        "--no-gc-freeze", action="store_true", help="leave the garbage collector as it is"
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
 
@@ -87,6 +92,11 @@ def main(argv: list[str] | None = None) -> int:
     lower[1] = rest[:, 1].max() - 0.02
     sim.pin(region=mc.Box(lower, rest.max(axis=0) + 1.0))
     scalpel = sim.add_scalpel(length=0.03)
+    if not args.no_gc_freeze:
+        # What a real-time loop does once it is set up: the ~170 000 objects numba, scipy and
+        # the model hold leave the collector's scans, and a full collection (~75 ms over
+        # them) no longer lands in a frame now and then.
+        gc.freeze()
     sim.step(30)
     uncut = _frames(sim, 60)
     surface = sim.surface_vertices()
@@ -120,6 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     peak = max(peak, sim.stroke_peak_nodes[-1] if sim.stroke_peak_nodes else 0)
     sim.step(30)
     after = _frames(sim, 60)
+    gc.unfreeze()  # so that the interpreter's exit frees everything (nanobind checks)
     cutting = np.array(cut_first + cut_second)
     result = {
         "mesh": Path(args.mesh).name,
