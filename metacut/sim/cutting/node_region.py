@@ -126,6 +126,9 @@ class NodeRegion:
         self._gradients: np.ndarray | None = None
         #: (N,) bool nodes that lost a neighbour to the cut (the crack front's).
         self.lost_neighbors = np.zeros(capacity, dtype=bool)
+        #: (N,) int64 adjacent sites each node sees that are still sphere material (they may
+        #: become its neighbours later in the stroke).
+        self.pending_neighbors = np.zeros(capacity, dtype=np.int64)
         self.lumps = np.zeros(capacity, dtype=bool)
         self.cluster_excluded = np.zeros(len(model.cluster_points), dtype=bool)
         self._cluster_owner = np.repeat(np.arange(spheres), np.diff(model.cluster_offsets))
@@ -437,16 +440,22 @@ class NodeRegion:
         others = np.where(sites >= 0, self.site_nodes[np.maximum(sites, 0)], -1)
         valid = others >= 0
         valid[valid] = self.node_active[others[valid]]
+        pending = (sites >= 0) & (others < 0)
+        pending[pending] = ~self.frozen[lattice.owners[sites[pending]]]
         rest = self.model.point_rest_positions
         starts = np.broadcast_to(rest[self.node_points[slots]][:, None, :], (*others.shape, 3))
-        pairs = np.flatnonzero(valid)
+        ends = np.where(
+            valid[..., None],
+            rest[self.node_points[np.maximum(others, 0)]],
+            lattice.positions[np.maximum(sites, 0)],
+        )
+        pairs = np.flatnonzero(valid | pending)
         if pairs.size:
-            blocked = self.crosses(
-                starts.reshape(-1, 3)[pairs], rest[self.node_points[others.ravel()[pairs]]], 0
-            )
-            flat = valid.ravel()
-            flat[pairs[blocked]] = False
-            valid = flat.reshape(valid.shape)
+            blocked = self.crosses(starts.reshape(-1, 3)[pairs], ends.reshape(-1, 3)[pairs], 0)
+            for seen in (valid, pending):
+                flat = seen.ravel()
+                flat[pairs[blocked]] = False
+        self.pending_neighbors[slots] = pending.sum(axis=1)
         points = np.where(valid, self.node_points[np.maximum(others, 0)], -1)
         order = np.argsort(~valid, axis=1, kind="stable")
         rows = np.take_along_axis(points, order, axis=1)
@@ -571,8 +580,10 @@ class NodeRegion:
         """MLS shape functions of the changed nodes. A node that lost neighbours to the cut
         and is left with fewer than MIN_NEIGHBORS, or an ill-conditioned moment matrix, is
         merged into its nearest visible neighbour (which may cascade, a few rounds at most).
-        Nodes at the band's edge are weak only because their neighbours are still spheres:
-        they keep the regularised moment matrix, and their couplings carry them."""
+        So is a weak node that sees no adjacent site still held by a sphere (in a sliver of
+        tissue between cuts or at the organ's surface, it can never gain neighbours). Nodes at
+        the band's edge are weak only because their neighbours are still spheres: they keep
+        the regularised moment matrix, and their couplings carry them."""
         weak_allowed = cut.copy()
         for _ in range(4):
             update = np.flatnonzero(changed & self.node_active)
@@ -598,7 +609,7 @@ class NodeRegion:
             )
             counts = (self.neighbors[update] >= 0).sum(axis=1)
             weak = update[
-                weak_allowed[update]
+                (weak_allowed[update] | (self.pending_neighbors[update] == 0))
                 & ((counts < MIN_NEIGHBORS) | (self.condition[update] > MAX_CONDITION))
             ]
             if weak.size == 0:
