@@ -65,12 +65,17 @@ class Finished:
         new_spheres: (M,) int64 indices of the spheres made from nodes.
         donors: (N,) int64 the node slots whose displacement field places the new spheres'
             points (:func:`finished_points`).
+        donor_groups: (N,) int64 each donor's node group (one side of the cut).
+        sphere_groups: (M,) int64 the node group each new sphere was made from; only its
+            group's nodes place it (nodes across the cut, near in rest, are far now).
     """
 
     organ: Organ
     survivors: np.ndarray
     new_spheres: np.ndarray
     donors: np.ndarray
+    donor_groups: np.ndarray
+    sphere_groups: np.ndarray
 
 
 def node_groups(region: NodeRegion) -> tuple[np.ndarray, np.ndarray, int]:
@@ -131,6 +136,7 @@ def finish_stages(
     surface_triangles = surface.vertices[surface.faces]
     max_radius = max(4.0 * s, float(np.median(organ.sphere_radii)))
     donors: list[np.ndarray] = []
+    made_by = [np.full(int(survivors_mask.sum()), -1, dtype=np.int64)]
     for group in range(count):
         slots = active[labels == group]
         node_rest = rest[region.node_points[slots]]
@@ -150,6 +156,7 @@ def finish_stages(
         radii.append(r)
         masses.append(m)
         donors.append(slots)
+        made_by.append(np.full(len(r), group, dtype=np.int64))
         yield
     centres_all = np.concatenate(centres)
     radii_all = np.concatenate(radii)
@@ -210,7 +217,9 @@ def finish_stages(
         skin_weights[vertices] = weights[:, :width]
         cut = replace(cut, skin_sphere_indices=skin_indices, skin_weights=skin_weights)
     slots = np.concatenate(donors) if donors else np.zeros(0, dtype=np.int64)
-    return Finished(cut, survivors, new_spheres, slots)
+    donor_groups = np.repeat(np.arange(count, dtype=np.int64), [len(d) for d in donors])
+    sphere_groups = np.concatenate(made_by)[kept][new_first:]
+    return Finished(cut, survivors, new_spheres, slots, donor_groups, sphere_groups)
 
 
 def finished_points(
@@ -237,6 +246,8 @@ def finished_points(
         organ.sphere_radii,
         finished.new_spheres,
         finished.donors,
+        finished.donor_groups,
+        finished.sphere_groups,
     )
 
 
@@ -617,6 +628,8 @@ def _new_points(
     radii: np.ndarray,
     new_spheres: np.ndarray,
     slots: np.ndarray,
+    slot_groups: np.ndarray,
+    sphere_groups: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Current positions and velocities of every point of the cut organ's body."""
     model = region.model
@@ -645,33 +658,46 @@ def _new_points(
         speeds[through, 1:] = speeds[through, :1]
     new_x[survivors[old]] = moved
     new_v[survivors[old]] = speeds
-    if new_spheres.size:
-        points = region.node_points[slots]
-        gradients = region.deformation_gradients(positions, slots)
-        rest = model.point_rest_positions[points]
-        tree = cKDTree(rest)
-        targets = rest_points[new_spheres].reshape(-1, 3)
-        k = min(INTERPOLATION_NODES, len(slots))
-        distance, nearest = tree.query(targets, k=k)
-        distance = np.asarray(distance).reshape(len(targets), k)
-        nearest = np.asarray(nearest).reshape(len(targets), k)
-        h = np.maximum(distance[:, -1:] * 1.5, 1e-9)
-        weight = np.maximum(h**2 - distance**2, 0.0) ** 3
-        weight /= weight.sum(axis=1, keepdims=True)
-        offsets = targets[:, None, :] - rest[nearest]
-        moved = positions[points][nearest] + np.einsum("tkij,tkj->tki", gradients[nearest], offsets)
-        placed = np.einsum("tk,tki->ti", weight, moved).reshape(-1, POINTS_PER_SPHERE, 3)
-        # Extent points by the rotation of the field's gradient at the centre, so a new sphere
-        # starts in its rest shape: through F itself, nodes torn at a cut placed them up to 8x
-        # their rest distance (bench/cut_soak.py, stroke 100), and the sphere later blew up.
-        at_centre = weight.reshape(-1, POINTS_PER_SPHERE, k)[:, 0]
-        blend = np.einsum(
-            "sk,skij->sij", at_centre, gradients[nearest.reshape(-1, POINTS_PER_SPHERE, k)[:, 0]]
-        )
-        local = rest_points[new_spheres, 1:] - rest_points[new_spheres, :1]
-        placed[:, 1:] = placed[:, :1] + np.einsum("sij,sej->sei", polar_rotations(blend), local)
-        new_x[new_spheres] = placed
-        new_v[new_spheres] = np.einsum("tk,tki->ti", weight, velocities[points][nearest]).reshape(
-            -1, POINTS_PER_SPHERE, 3
+    for group in np.unique(sphere_groups):
+        spheres = new_spheres[sphere_groups == group]
+        own = slots[slot_groups == group]
+        new_x[spheres], new_v[spheres] = _field_placed(
+            region, positions, velocities, own, rest_points[spheres]
         )
     return new_x.reshape(-1, 3), new_v.reshape(-1, 3)
+
+
+def _field_placed(
+    region: NodeRegion,
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    slots: np.ndarray,
+    rest_points: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(M, 5, 3) current positions and velocities of new spheres whose (M, 5, 3) rest points
+    lie in the node group ``slots``, by that group's displacement field."""
+    points = region.node_points[slots]
+    gradients = region.deformation_gradients(positions, slots)
+    rest = region.model.point_rest_positions[points]
+    targets = rest_points.reshape(-1, 3)
+    k = min(INTERPOLATION_NODES, len(slots))
+    distance, nearest = cKDTree(rest).query(targets, k=k)
+    distance = np.asarray(distance).reshape(len(targets), k)
+    nearest = np.asarray(nearest).reshape(len(targets), k)
+    h = np.maximum(distance[:, -1:] * 1.5, 1e-9)
+    weight = np.maximum(h**2 - distance**2, 0.0) ** 3
+    weight /= weight.sum(axis=1, keepdims=True)
+    offsets = targets[:, None, :] - rest[nearest]
+    moved = positions[points][nearest] + np.einsum("tkij,tkj->tki", gradients[nearest], offsets)
+    placed = np.einsum("tk,tki->ti", weight, moved).reshape(-1, POINTS_PER_SPHERE, 3)
+    # Extent points by the rotation of the field's gradient at the centre, so a new sphere
+    # starts in its rest shape: through F itself, nodes torn at a cut placed them up to 8x
+    # their rest distance (bench/cut_soak.py, stroke 100), and the sphere later blew up.
+    at_centre = weight.reshape(-1, POINTS_PER_SPHERE, k)[:, 0]
+    blend = np.einsum(
+        "sk,skij->sij", at_centre, gradients[nearest.reshape(-1, POINTS_PER_SPHERE, k)[:, 0]]
+    )
+    local = rest_points[:, 1:] - rest_points[:, :1]
+    placed[:, 1:] = placed[:, :1] + np.einsum("sij,sej->sei", polar_rotations(blend), local)
+    speeds = np.einsum("tk,tki->ti", weight, velocities[points][nearest])
+    return placed, speeds.reshape(-1, POINTS_PER_SPHERE, 3)

@@ -288,11 +288,9 @@ class NodeRegion:
         self.node_active[slots] = True
         points = self.node_points[slots]
         rest = lattice.positions[sites]
-        centres = model.sphere_points[owners, 0]
-        rest_centres = model.point_rest_positions[centres]
-        offset = np.einsum("nij,nj->ni", rotations[owners], rest - rest_centres)
-        positions[points] = positions[centres] + offset
-        velocities[points] = velocities[centres]
+        positions[points], velocities[points] = self._placed(
+            rest, owners, int(slots[0]), positions, velocities, rotations
+        )
         model.point_rest_positions[points] = rest
         model.point_radii[points] = 0.5 * lattice.spacing
         self.taken += np.bincount(owners, weights=masses, minlength=len(self.dead))
@@ -319,6 +317,50 @@ class NodeRegion:
         changed[touched] = True
         self._couple(slots)
         return changed
+
+    def _placed(
+        self,
+        rest: np.ndarray,
+        owners: np.ndarray,
+        first_new: int,
+        positions: np.ndarray,
+        velocities: np.ndarray,
+        rotations: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Current positions and velocities ((M, 3) m, m/s) of new nodes at ``rest`` (M, 3) m
+        taken from ``owners`` (M,), in the slots from ``first_new`` on: through the owner's
+        centre and rotation, or, for an owner the blade went through (its points drift apart
+        across the cut, so its frame is no guide), from the nearest active node that the new
+        node sees, turned by that node's rotation (at the stroke's end, a crossed sphere's
+        nodes placed by its centre came out 20-30x their rest distance from their neighbours
+        across the cut)."""
+        model = self.model
+        centres = model.sphere_points[owners, 0]
+        rest_centres = model.point_rest_positions[centres]
+        offset = np.einsum("nij,nj->ni", rotations[owners], rest - rest_centres)
+        x = positions[centres] + offset
+        v = velocities[centres].copy()
+        crossed = np.flatnonzero(self.crossed[owners])
+        active = np.flatnonzero(self.node_active[:first_new])
+        active = active[self.node_sites[active] >= 0]
+        if crossed.size == 0 or active.size == 0:
+            return x, v
+        node_rest = model.point_rest_positions[self.node_points[active]]
+        k = min(FOLLOWER_SLOTS, active.size)
+        _, nearest = cKDTree(node_rest).query(rest[crossed], k=k)
+        nearest = np.asarray(nearest).reshape(len(crossed), k)
+        starts = np.repeat(rest[crossed], k, axis=0)
+        blocked = self.crosses(starts, node_rest[nearest.ravel()], 0).reshape(nearest.shape)
+        first = np.argmax(~blocked, axis=1)
+        seen = ~blocked[np.arange(len(crossed)), first]
+        crossed, reference = crossed[seen], active[nearest[seen, first[seen]]]
+        if crossed.size:
+            turns = polar_rotations(self.deformation_gradients(positions, reference))
+            anchors = self.node_points[reference]
+            local = rest[crossed] - model.point_rest_positions[anchors]
+            x[crossed] = positions[anchors] + np.einsum("nij,nj->ni", turns, local)
+            v[crossed] = velocities[anchors]
+        return x, v
 
     def _update_sphere_masses(self, spheres: np.ndarray) -> None:
         """Point masses, link and volume compliances of spheres that gave material."""
