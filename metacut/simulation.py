@@ -52,6 +52,11 @@ from metacut.sim.xpbd.solver_xpbd import SolverXPBD
 #: A point faster than this (m/s) means the state exploded.
 SPEED_LIMIT = 50.0
 
+#: Frames of pre-stabilisation after a stroke's finish puts the cut organ in place: the new
+#: spheres' links start where the torn node field left them, and come to their constraints
+#: without a kick (``SolverXPBD.settle``).
+SETTLE_FRAMES = 1
+
 
 def _vector(name: str, value: Sequence[float] | np.ndarray) -> np.ndarray:
     try:
@@ -908,6 +913,7 @@ class Simulation:
                 load.points = points.astype(np.int64)
                 load.matrices = (masses / masses.sum())[:, None, None] * np.eye(3)
         self._rebuild_loads()
+        self.solver.settle(state, self.control, self.frame_dt, SETTLE_FRAMES)
         self._skin()
 
     def _rebind_vertices(self, organ: Organ, vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

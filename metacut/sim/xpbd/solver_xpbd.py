@@ -234,9 +234,42 @@ class SolverXPBD:
         if state_out.tool_forces.shape[0] != tools:
             state_out.tool_forces = np.zeros((tools, 3))
             state_out.tool_torques = np.zeros((tools, 3))
+        self._advance(state_out, self._control_arrays(control), float(dt), True)
+        np.copyto(self._tool_start, control.tool_positions)
+        np.copyto(self._pin_start, control.pin_targets)
+        state_out.time = state_in.time + dt
+
+    def settle(self, state: BodyState, control: Control, dt: float, frames: int = 1) -> None:
+        """Project ``state``'s positions onto its constraints without turning the move into
+        velocity (pre-stabilisation, Macklin et al. 2014 sec. 4.4): ``frames`` frames of
+        sweeps at the substep of ``dt`` s from rest, under gravity and the loads (without them a
+        loaded body would spring back toward its rest shape), with no damping and the tools
+        and pins where they are; velocities, time and tool reactions stay as they were.
+        A topology edit that leaves links stretched (new spheres placed by a torn node field)
+        would otherwise release the stretch as a kick."""
+        self._size_work(control)
+        if state.tool_forces.shape[0] != control.tool_count:
+            state.tool_forces = np.zeros((control.tool_count, 3))
+            state.tool_torques = np.zeros((control.tool_count, 3))
+        velocities = state.point_velocities.copy()
+        forces, torques = state.tool_forces.copy(), state.tool_torques.copy()
+        arrays = self._control_arrays(control)._replace(
+            pin_start=control.pin_targets,
+            tool_start=control.tool_positions,
+        )
+        for _ in range(frames):
+            state.point_velocities[:] = 0.0
+            self._advance(state, arrays, float(dt), False)
+        state.point_velocities[:] = velocities
+        state.tool_forces, state.tool_torques = forces, torques
+
+    def _advance(
+        self, state: BodyState, control_arrays: ControlArrays, dt: float, damped: bool
+    ) -> None:
+        """One frame of the kernel on ``state`` (the live prefix during a cut)."""
         material = self.model.material
         body, nodes, work = self._body, self._nodes, self._work
-        state_arrays, control_arrays = _state_arrays(state_out), self._control_arrays(control)
+        state_arrays = _state_arrays(state)
         if self._live is not None:
             body, nodes, state_arrays, control_arrays, work = _live_prefix(
                 self._live(), body, nodes, state_arrays, control_arrays, work
@@ -248,18 +281,15 @@ class SolverXPBD:
             control_arrays,
             work,
             Settings(
-                dt=float(dt),
+                dt=dt,
                 substeps=int(self.substeps),
                 iterations=int(self.iterations),
-                link_damping=float(material.link_damping),
-                damping_rate=float(material.damping),
+                link_damping=float(material.link_damping) if damped else 0.0,
+                damping_rate=float(material.damping) if damped else 0.0,
                 global_compliance=float(self.global_compliance),
                 radius_rule=self.radius_rule,
             ),
         )
-        np.copyto(self._tool_start, control.tool_positions)
-        np.copyto(self._pin_start, control.pin_targets)
-        state_out.time = state_in.time + dt
 
     def _control_arrays(self, control: Control) -> ControlArrays:
         """The kernels' view of ``control`` over the coming frame (references, no copies)."""
