@@ -662,21 +662,17 @@ class NodeRegion:
             weak_allowed |= changed
 
     def _merge(self, slot: int) -> np.ndarray:
-        """Give node ``slot``'s mass to its nearest visible neighbour node and drop it."""
+        """Share node ``slot``'s mass among its visible neighbour nodes and drop it (all of it
+        to the nearest one piled up to 21 lattice cells' mass on one node of a crack front,
+        which kicked its neighbours: bench/cut_soak.py, stroke 23)."""
         model = self.model
         changed = np.zeros(self.capacity, dtype=bool)
         point = self.node_points[slot]
         row = self.neighbors[slot]
         others = row[row >= 0] - self.sphere_point_count
         if others.size:
-            rest = model.point_rest_positions
-            nearest = others[
-                np.argmin(
-                    np.linalg.norm(rest[others + self.sphere_point_count] - rest[point], axis=1)
-                )
-            ]
-            model.point_masses[self.node_points[nearest]] += model.point_masses[point]
-            self.volumes[nearest] += self.volumes[slot]
+            model.point_masses[self.node_points[others]] += model.point_masses[point] / others.size
+            self.volumes[others] += self.volumes[slot] / others.size
             model.point_masses[point] = 0.0
             self.volumes[slot] = 0.0
         else:
