@@ -8,7 +8,9 @@ import pytest
 
 import metacut as mc
 from metacut.scalpel import Stroke
+from metacut.sim.cutting import node_region
 from metacut.sim.cutting.cutter import Cutter
+from metacut.sim.cutting.node_region import COUPLING_SLOTS
 from metacut.sim.cutting.pieces import body_pieces
 
 
@@ -17,9 +19,13 @@ def organ() -> mc.Organ:
     return mc.default_organ(spheres=150)
 
 
-def _stroke(organ: mc.Organ, depth: float, frames: int = 30) -> tuple[Stroke, np.ndarray, float]:
+def _stroke(
+    organ: mc.Organ, depth: float, frames: int = 30, turn: float | None = None
+) -> tuple[Stroke, np.ndarray, float]:
     """A straight stroke along +x across the organ at z = mid + 3 mm: a blade from ``depth``
-    below the organ's top upward (through-cut when ``depth`` exceeds its height)."""
+    below the organ's top upward (through-cut when ``depth`` exceeds its height). With
+    ``turn`` (m), the blade steps over by that much in z and comes back along -x, in the same
+    stroke, cutting off a sliver."""
     sim = mc.Simulation(organ)
     rest = sim.model.point_rest_positions
     lower, upper = rest.min(axis=0), rest.max(axis=0)
@@ -33,8 +39,12 @@ def _stroke(organ: mc.Organ, depth: float, frames: int = 30) -> tuple[Stroke, np
     state.point_positions = np.concatenate([state.point_positions, np.zeros((extra, 3))])
     state.point_velocities = np.concatenate([state.point_velocities, np.zeros((extra, 3))])
     travel = upper[0] - lower[0] + 0.02
-    for frame in range(frames):
-        scalpel.move_to(start + np.array([travel * (frame + 1) / frames, 0.0, 0.0]))
+    path = [start + np.array([travel * (frame + 1) / frames, 0.0, 0.0]) for frame in range(frames)]
+    if turn is not None:
+        path += [path[-1] + np.array([0.0, 0.0, turn * (k + 1) / 3]) for k in range(3)]
+        path += [path[-1] - np.array([travel * (f + 1) / frames, 0.0, 0.0]) for f in range(frames)]
+    for tip in path:
+        scalpel.move_to(tip)
         stroke.frame(sim)
     return stroke, rest, z
 
@@ -69,3 +79,28 @@ def test_a_shallow_incision_keeps_one_piece_and_nodes_stay_in_the_band(organ: mc
     assert np.abs(rest[:, 2] - z).max() < 0.035
     converted = region.node_count * 0.005**3
     assert converted < 0.4 * stroke.free_model.total_mass / stroke.free_model.density
+
+
+@pytest.mark.parametrize("rounds", [1, 3])
+def test_every_active_node_keeps_shape_vectors_that_sum_to_zero(
+    organ: mc.Organ, rounds: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``d_i = -sum_j d_j`` for every node after every edit, however the merges cascade: stale
+    shape vectors (a neighbour merged away after the last rebuild) no longer sum to zero and
+    push the whole body (a soak stroke gained 7e-4 kg m/s of momentum a frame from three such
+    nodes). After the last round of merges, their neighbours must still be rebuilt."""
+    monkeypatch.setattr(node_region, "MERGE_ROUNDS", rounds)
+    stroke, _, _ = _stroke(organ, depth=0.03, turn=0.006)
+    region = stroke.region
+    assert region.merged > 100  # the sliver's nodes merged, so their neighbours changed
+    active = np.flatnonzero(region.node_active)
+    valid = region.neighbors[active] >= 0
+    sums = (region.shape[active] * valid[..., None]).sum(axis=1) + region.self_shape[active]
+    scale = np.abs(region.self_shape[active]).max()
+    assert np.abs(sums).max() <= 1e-12 * scale
+    assert np.abs(region.shape[active] * ~valid[..., None]).max() == 0.0
+    # merged nodes are gone for good: no live coupling of theirs, even after their spheres
+    # gave more material (which rescales couplings from the base compliances)
+    gone = np.flatnonzero(~region.node_active[: region.used] & ~region.lumps[: region.used])
+    links = region.coupling_base + gone[:, None] * COUPLING_SLOTS + np.arange(COUPLING_SLOTS)
+    assert not np.isfinite(stroke.free_model.link_compliances[links]).any()

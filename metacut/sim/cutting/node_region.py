@@ -13,7 +13,7 @@ nodes, spheres and the links between them are solved in one XPBD sweep. Per fram
    triangles swept this frame is removed (the visibility criterion);
 3. the MLS moment matrices of every node that gained or lost a neighbour are rebuilt; a node
    left with fewer than ``MIN_NEIGHBORS`` neighbours, or an ill-conditioned moment matrix, is
-   merged into its nearest visible neighbour (its mass moves there).
+   merged away (its mass shared among its visible neighbours).
 """
 
 from __future__ import annotations
@@ -32,6 +32,9 @@ KEEP_MIN = 0.3
 
 #: Nodes need this many visible neighbours (a 3-D moment matrix needs 4 non-coplanar).
 MIN_NEIGHBORS = 4
+
+#: Rounds of merging weak nodes per edit (a merge can leave a neighbour weak in turn).
+MERGE_ROUNDS = 3
 
 #: Largest moment-matrix condition number a node may keep.
 MAX_CONDITION = 1e6
@@ -621,13 +624,14 @@ class NodeRegion:
     def _rebuild_shapes(self, changed: np.ndarray, cut: np.ndarray) -> None:
         """MLS shape functions of the changed nodes. A node that lost neighbours to the cut
         and is left with fewer than MIN_NEIGHBORS, or an ill-conditioned moment matrix, is
-        merged into its nearest visible neighbour (which may cascade, a few rounds at most).
+        merged away, its mass shared among its visible neighbours (which may cascade, for
+        MERGE_ROUNDS rounds; the nodes the last round changed are rebuilt all the same).
         So is a weak node that sees no adjacent site still held by a sphere (in a sliver of
         tissue between cuts or at the organ's surface, it can never gain neighbours). Nodes at
         the band's edge are weak only because their neighbours are still spheres: they keep
         the regularised moment matrix, and their couplings carry them."""
         weak_allowed = cut.copy()
-        for _ in range(4):
+        for merge_round in range(MERGE_ROUNDS + 1):
             update = np.flatnonzero(changed & self.node_active)
             if update.size == 0:
                 return
@@ -649,6 +653,11 @@ class NodeRegion:
                 self.condition,
                 update.astype(np.int64),
             )
+            if merge_round == MERGE_ROUNDS:
+                # the last round's merges changed these rows: their shapes must be rebuilt
+                # (stale ones no longer sum to zero and push the whole body: a soak stroke
+                # gained 7e-4 kg m/s of momentum a frame from three such nodes)
+                return
             counts = (self.neighbors[update] >= 0).sum(axis=1)
             weak = update[
                 (weak_allowed[update] | (self.pending_neighbors[update] == 0))
@@ -681,7 +690,9 @@ class NodeRegion:
             self.lumps[slot] = True
         self.node_active[slot] = False
         if not self.lumps[slot]:
-            for array in self.link_arrays:
+            for array, base in zip(self.link_arrays, self.base_link_compliances, strict=True):
+                # the base too: a sphere giving more material rescales its couplings from it
+                base[self._coupling_slots(slot)] = np.inf
                 array[self._coupling_slots(slot)] = np.inf
         for other in others:
             orow = self.neighbors[other]
