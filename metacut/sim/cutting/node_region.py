@@ -99,6 +99,10 @@ class NodeRegion:
         self.taken = np.zeros(spheres)
         self.dead = np.zeros(spheres, dtype=bool)
         self.crossed = np.zeros(spheres, dtype=bool)
+        #: (S,) int64 the piece (shell) of each sphere when the stroke began: material of two
+        #: pieces never links again, even where no swept surface lies between them in rest (a
+        #: piece a finish left apart, 0.35 m away, pulled a new node of another to 21 m/s).
+        self.sphere_shells = model.point_shells[model.sphere_points[:, 0]].copy()
         self.radius_scales = np.ones(spheres)
         self.base_link_compliances = tuple(a.copy() for a in self.link_arrays)
         self.link_cut = np.zeros(model.link_count, dtype=bool)
@@ -333,8 +337,8 @@ class NodeRegion:
         """Current positions and velocities ((M, 3) m, m/s) of new nodes at ``rest`` (M, 3) m
         taken from ``owners`` (M,), in the slots from ``first_new`` on: through the owner's
         centre and rotation, or, for an owner the blade went through (its points drift apart
-        across the cut, so its frame is no guide), from the nearest active node that the new
-        node sees, turned by that node's rotation (at the stroke's end, a crossed sphere's
+        across the cut, so its frame is no guide), from the nearest active node of its piece
+        that the new node sees, turned by that node's rotation (at the stroke's end, a crossed sphere's
         nodes placed by its centre came out 20-30x their rest distance from their neighbours
         across the cut)."""
         model = self.model
@@ -348,12 +352,14 @@ class NodeRegion:
         active = active[self.node_sites[active] >= 0]
         if crossed.size == 0 or active.size == 0:
             return x, v
+        active_shells = self.sphere_shells[self.node_owner[active]]
         node_rest = model.point_rest_positions[self.node_points[active]]
         k = min(FOLLOWER_SLOTS, active.size)
         _, nearest = cKDTree(node_rest).query(rest[crossed], k=k)
         nearest = np.asarray(nearest).reshape(len(crossed), k)
         starts = np.repeat(rest[crossed], k, axis=0)
         blocked = self.crosses(starts, node_rest[nearest.ravel()], 0).reshape(nearest.shape)
+        blocked |= active_shells[nearest] != self.sphere_shells[owners[crossed]][:, None]
         first = np.argmax(~blocked, axis=1)
         seen = ~blocked[np.arange(len(crossed)), first]
         crossed, reference = crossed[seen], active[nearest[seen, first[seen]]]
@@ -483,9 +489,12 @@ class NodeRegion:
         keys = np.where(inside[..., None], keys, 0)
         sites = np.where(inside, lattice.grid[keys[..., 0], keys[..., 1], keys[..., 2]], -1)
         others = np.where(sites >= 0, self.site_nodes[np.maximum(sites, 0)], -1)
-        valid = others >= 0
+        shells = self.sphere_shells
+        own_shell = shells[self.node_owner[slots]][:, None]
+        same = (sites >= 0) & (shells[lattice.owners[np.maximum(sites, 0)]] == own_shell)
+        valid = (others >= 0) & same
         valid[valid] = self.node_active[others[valid]]
-        pending = (sites >= 0) & (others < 0)
+        pending = same & (others < 0)
         pending[pending] = ~self.frozen[lattice.owners[sites[pending]]]
         rest = self.model.point_rest_positions
         starts = np.broadcast_to(rest[self.node_points[slots]][:, None, :], (*others.shape, 3))
@@ -523,6 +532,8 @@ class NodeRegion:
         offset = x[:, None, :] - centres[None]
         power = np.einsum("nsi,nsi->ns", offset, offset) - radii[None] ** 2
         power[:, self.dead] = np.inf
+        shells = self.sphere_shells
+        power[shells[None, :] != shells[self.node_owner[slots]][:, None]] = np.inf
         # the two of least power distance, in order (a partial sort: a stroke's end couples
         # a thousand nodes at once)
         nearest = np.argpartition(power, min(1, power.shape[1] - 1), axis=1)[:, :2]
