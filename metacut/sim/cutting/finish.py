@@ -51,6 +51,11 @@ JOIN_REACH = 2.0
 #: (mass ratio 12) blew up with no blade near them.
 MAX_DENSITY = 4.0
 
+#: Smallest new sphere, in lattice spacings; a smaller one gives its mass away. Its links to
+#: neighbours 20-40 times heavier are too stiff for the substep (``(omega h)^2`` up to 45): at
+#: stroke 113 of bench/cut_soak.py a 1.7 mm sphere (0.34 s) rang up to 4 m/s in five frames.
+MIN_RADIUS = 0.4
+
 #: Nearest spheres a new sphere without links looks among for one it sees.
 LONELY_CANDIDATES = 9
 
@@ -173,7 +178,9 @@ def finish_stages(
         radii_all,
         masses_all,
         new_first,
-        np.concatenate([old_straddling, straddling | dense]),
+        np.concatenate(
+            [old_straddling, straddling | dense | (radii_all[new_first:] < MIN_RADIUS * s)]
+        ),
         crosses,
     )
     position = np.cumsum(kept) - 1
