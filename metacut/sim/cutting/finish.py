@@ -135,7 +135,7 @@ def finish_stages(
     radii = [organ.sphere_radii[survivors_mask] * region.radius_scales[survivors_mask]]
     kept = 1.0 - region.taken / region.sphere_masses
     masses = [organ.sphere_masses[survivors_mask] * np.maximum(kept[survivors_mask], 0.0)]
-    _give_lumps(region)
+    _give_lumps(region, centres[0], masses[0])
     active, labels, count = node_groups(region)
     surface = organ.surface
     surface_triangles = surface.vertices[surface.faces]
@@ -419,16 +419,28 @@ def cut_link_mask(
     return crosses(rest[ends[:, 0]], rest[ends[:, 1]])
 
 
-def _give_lumps(region: NodeRegion) -> None:
-    """Isolated lumps give their mass to the nearest active node (a stroke's end)."""
+def _give_lumps(region: NodeRegion, survivor_centres: np.ndarray, masses: np.ndarray) -> None:
+    """Isolated lumps give their mass to the nearest active node (a stroke's end), or, with no
+    active node left, to the nearest surviving sphere (``survivor_centres`` (K, 3) m rest,
+    ``masses`` (K,) kg, edited in place): until then their mass left the organ."""
     model = region.model
     lumps = np.flatnonzero(region.lumps)
     active = np.flatnonzero(region.node_active)
-    if lumps.size == 0 or active.size == 0:
+    if lumps.size == 0:
         return
     rest = model.point_rest_positions
-    tree = cKDTree(rest[region.node_points[active]])
-    _, nearest = tree.query(rest[region.node_points[lumps]])
+    if active.size == 0:
+        if len(masses) == 0:
+            region.node_active[lumps] = True  # each a group of its own, re-sphered
+            region.lumps[lumps] = False
+            return
+        _, nearest = cKDTree(survivor_centres).query(rest[region.node_points[lumps]])
+        np.add.at(masses, np.atleast_1d(nearest), model.point_masses[region.node_points[lumps]])
+        model.point_masses[region.node_points[lumps]] = 0.0
+        region.lumps[lumps] = False
+        return
+    rest = model.point_rest_positions
+    _, nearest = cKDTree(rest[region.node_points[active]]).query(rest[region.node_points[lumps]])
     for lump, target in zip(lumps, active[np.atleast_1d(nearest)], strict=True):
         model.point_masses[region.node_points[target]] += model.point_masses[
             region.node_points[lump]
