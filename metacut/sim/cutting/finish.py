@@ -439,7 +439,6 @@ def _give_lumps(region: NodeRegion, survivor_centres: np.ndarray, masses: np.nda
         model.point_masses[region.node_points[lumps]] = 0.0
         region.lumps[lumps] = False
         return
-    rest = model.point_rest_positions
     _, nearest = cKDTree(rest[region.node_points[active]]).query(rest[region.node_points[lumps]])
     for lump, target in zip(lumps, active[np.atleast_1d(nearest)], strict=True):
         model.point_masses[region.node_points[target]] += model.point_masses[
@@ -677,11 +676,13 @@ def _new_points(
         speeds[through, 1:] = speeds[through, :1]
     new_x[survivors[old]] = moved
     new_v[survivors[old]] = speeds
+    if new_spheres.size:
+        gradients = region.deformation_gradients(positions, np.arange(region.capacity))
     for group in np.unique(sphere_groups):
         spheres = new_spheres[sphere_groups == group]
         own = slots[slot_groups == group]
         new_x[spheres], new_v[spheres] = _field_placed(
-            region, positions, velocities, own, rest_points[spheres]
+            region, positions, velocities, own, gradients[own], rest_points[spheres]
         )
     return new_x.reshape(-1, 3), new_v.reshape(-1, 3)
 
@@ -691,12 +692,13 @@ def _field_placed(
     positions: np.ndarray,
     velocities: np.ndarray,
     slots: np.ndarray,
+    gradients: np.ndarray,
     rest_points: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(M, 5, 3) current positions and velocities of new spheres whose (M, 5, 3) rest points
-    lie in the node group ``slots``, by that group's displacement field."""
+    lie in the node group ``slots``, by that group's displacement field (``gradients``
+    (len(slots), 3, 3), the slots' MLS deformation gradients)."""
     points = region.node_points[slots]
-    gradients = region.deformation_gradients(positions, slots)
     rest = region.model.point_rest_positions[points]
     targets = rest_points.reshape(-1, 3)
     k = min(INTERPOLATION_NODES, len(slots))

@@ -338,9 +338,9 @@ class NodeRegion:
         taken from ``owners`` (M,), in the slots from ``first_new`` on: through the owner's
         centre and rotation, or, for an owner the blade went through (its points drift apart
         across the cut, so its frame is no guide), from the nearest active node of its piece
-        that the new node sees, turned by that node's rotation (at the stroke's end, a crossed sphere's
-        nodes placed by its centre came out 20-30x their rest distance from their neighbours
-        across the cut)."""
+        that the new node sees, turned by that node's rotation (at the stroke's end, a crossed
+        sphere's nodes placed by its centre came out 20-30x their rest distance from their
+        neighbours across the cut)."""
         model = self.model
         centres = model.sphere_points[owners, 0]
         rest_centres = model.point_rest_positions[centres]
