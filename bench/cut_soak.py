@@ -79,7 +79,8 @@ def main(argv: list[str] | None = None) -> int:
             if (number + 1) % 10 == 0:
                 print(
                     f"stroke {number + 1}/{args.strokes}: {faults} faults, "
-                    f"{sim.model.sphere_count} spheres",
+                    f"{sim.model.sphere_count} spheres, mass drift "
+                    f"{abs(float(sim.model.point_masses.sum()) - mass) / mass:.1e}",
                     file=sys.stderr,
                     flush=True,
                 )
