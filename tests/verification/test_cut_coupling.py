@@ -124,13 +124,10 @@ def test_the_all_sphere_beam_is_at_its_equilibrium_and_the_free_half_is_nodes(
     assert 0.2 < sag / (LENGTH - CLAMP) < 0.5
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="open: the half-node beam sags 1.22x the all-sphere beam (34.9 mm against 28.5 mm; "
-    "1.226x at 128 substeps, so not the nodes' XPBD convergence): the coupling layer is a "
-    "hinge (see test_the_slope_is_continuous_across_the_interface)",
-)
 def test_a_half_node_beam_sags_as_the_all_sphere_beam(beams: Beams) -> None:
+    # Measured: 27.3 mm against 28.5 mm (0.958x); 0.95-1.10x for 60-200 spheres and an
+    # interface at 6 cm. The node half is the stiffer-than-Euler-Bernoulli network's softer
+    # neighbour (the network sags 0.73x Euler-Bernoulli here, the nodes 1.04x at a/4).
     hybrid, spheres = _tip_sag(beams, beams.hybrid), _tip_sag(beams, beams.spheres)
     ratio = hybrid / spheres
     print(
@@ -139,17 +136,12 @@ def test_a_half_node_beam_sags_as_the_all_sphere_beam(beams: Beams) -> None:
     assert ratio == pytest.approx(1.0, abs=0.1)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="open: the slope of the half-node beam jumps at the interface by 0.25x the beam's "
-    "slope there, against the all-sphere beam: the node half turns about the coupling layer "
-    "by ~0.1 rad, which gives nearly all of its extra sag",
-)
 def test_the_slope_is_continuous_across_the_interface(beams: Beams) -> None:
     # The slope jump of the half-node beam's deflection across the interface, less the
     # all-sphere beam's, both on the same material points: the slope jump of the difference
     # of their deflections (a linear fit is linear in the data). Each 2 cm window holds ~80
     # points; the fits' standard error is ~0.01, 3 % of the beam's slope at the interface.
+    # Measured: 0.055 (0.25 with couplings to two spheres whose balls held the node).
     difference = beams.hybrid[:, 1] - beams.spheres[:, 1]
     kink = _slope(beams, difference, INTERFACE, INTERFACE + 0.02) - _slope(
         beams, difference, INTERFACE - 0.02, INTERFACE

@@ -114,11 +114,13 @@ def test_the_grasped_side_follows_the_jaws_while_the_scalpel_cuts(grasped_cut) -
 def test_the_side_let_go_drops_below_the_grasped_side(grasped_cut) -> None:
     assert grasped_cut.piece_masses[1] > 0.3 * sum(grasped_cut.piece_masses)  # two halves
     held, free = grasped_cut.held_heights, grasped_cut.free_heights
-    # Measured: the free piece's centre 2.5 cm below the held one's, falling at 6 cm/s just
-    # after the lift and 4.6 mm lower 0.5 s later, where its cut end lies on the table.
+    # Measured: the free piece's centre 2.5 cm below the held one's, falling at 4 cm/s just
+    # after the lift and 2.6 mm lower 0.5 s later, where its cut end lies on the table (it
+    # lands 3 mm lower and rebounds by 0.5 mm; 3.2 mm lower, still ringing, with couplings to
+    # two spheres).
     assert max(free) < min(held) - 0.02
     assert grasped_cut.free_speeds_down[0] > 0.02
-    assert free[-1] < free[0] - 0.003
+    assert free[-1] < free[0] - 0.002
 
 
 def test_the_blade_feels_the_cut_against_its_motion_while_grasped(grasped_cut) -> None:

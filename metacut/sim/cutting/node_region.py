@@ -42,8 +42,14 @@ MAX_CONDITION = 1e6
 #: Neighbour slots per node (the 26 of the lattice block).
 NEIGHBOR_SLOTS = 26
 
-#: Coupling slots per node: the five points of up to two spheres.
-COUPLING_SLOTS = 2 * POINTS_PER_SPHERE
+#: Spheres a node couples to at most: those whose balls its lattice cell reaches. Two (and
+#: only nodes inside a ball) left the interface of a half-node beam a hinge (1.22x the
+#: all-sphere sag, slope jump 0.25x); four over cells reach 0.95-1.10x, slope jumps under
+#: 0.08x, at 60-200 spheres (docs/cutting.md, Coupling).
+COUPLED_SPHERES = 4
+
+#: Coupling slots per node: the five points of each coupled sphere.
+COUPLING_SLOTS = COUPLED_SPHERES * POINTS_PER_SPHERE
 
 #: Follower slots: nodes a dead sphere's point follows.
 FOLLOWER_SLOTS = 8
@@ -521,9 +527,11 @@ class NodeRegion:
         return slice(start, start + COUPLING_SLOTS)
 
     def _couple(self, slots: np.ndarray) -> None:
-        """Links from new nodes to the five points of up to two living spheres covering them
-        (stiffness by the network's own rule, ``c 15 mu V / l^2`` with the node's volume shared
-        among its couplings), written into the node's reserved link slots."""
+        """Links from new nodes to the five points of up to ``COUPLED_SPHERES`` living spheres
+        whose balls their lattice cells (cubes of side s about the site) reach, nearest by
+        power distance first (stiffness by the network's own rule, ``c 15 mu V / l^2`` with
+        the node's volume shared among its couplings), written into the node's reserved link
+        slots."""
         model = self.model
         rest = model.point_rest_positions
         x = rest[self.node_points[slots]]
@@ -531,20 +539,24 @@ class NodeRegion:
         radii = model.sphere_rest_radii
         offset = x[:, None, :] - centres[None]
         power = np.einsum("nsi,nsi->ns", offset, offset) - radii[None] ** 2
+        # from the ball's centre to the nearest point of the node's cell
+        gap = np.maximum(np.abs(offset) - 0.5 * self.lattice.spacing, 0.0)
+        power[np.einsum("nsi,nsi->ns", gap, gap) >= radii[None] ** 2] = np.inf
         power[:, self.dead] = np.inf
         shells = self.sphere_shells
         power[shells[None, :] != shells[self.node_owner[slots]][:, None]] = np.inf
-        # the two of least power distance, in order (a partial sort: a stroke's end couples
-        # a thousand nodes at once)
-        nearest = np.argpartition(power, min(1, power.shape[1] - 1), axis=1)[:, :2]
-        two = np.take_along_axis(power, nearest, axis=1)
-        swap = (two[:, 1] < two[:, 0]) | (
-            (two[:, 1] == two[:, 0]) & (nearest[:, 1] < nearest[:, 0])
-        )
-        nearest[swap] = nearest[swap, ::-1]
-        covering = np.take_along_axis(power, nearest, axis=1) < 0.0
+        if power.shape[1] < COUPLED_SPHERES:
+            padding = np.full((len(slots), COUPLED_SPHERES - power.shape[1]), np.inf)
+            power = np.concatenate([power, padding], axis=1)
+        # the nearest by power distance, in order (a partial sort: a stroke's end couples a
+        # thousand nodes at once); ties by sphere index
+        nearest = np.argpartition(power, COUPLED_SPHERES - 1, axis=1)[:, :COUPLED_SPHERES]
+        least = np.take_along_axis(power, nearest, axis=1)
+        nearest = np.take_along_axis(nearest, np.lexsort((nearest, least), axis=1), axis=1)
+        covering = np.isfinite(np.take_along_axis(power, nearest, axis=1))
+        nearest = np.minimum(nearest, model.sphere_count - 1)
         points = model.sphere_points[nearest]
-        valid = np.repeat(covering[:, :, None], 5, axis=2).reshape(len(slots), -1)
+        valid = np.repeat(covering[:, :, None], POINTS_PER_SPHERE, axis=2).reshape(len(slots), -1)
         points = points.reshape(len(slots), -1)
         ends = rest[points]
         lengths = np.linalg.norm(ends - x[:, None, :], axis=2)
