@@ -218,14 +218,9 @@ def test_an_incision_that_ends_inside_keeps_a_sound_crack_front(incision) -> Non
     assert max(incision.front_worst_condition) <= MAX_CONDITION
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="open: at the stroke's first frame 2 nodes at the band's edge (off the crack front) "
-    "have 3 neighbours and a singular moment matrix (condition inf); node_region keeps them, "
-    "regularised and carried by their couplings, by design (docs/cutting.md, Crack front). "
-    "From the second frame on every active node has >= 4",
-)
 def test_during_an_incision_every_active_node_is_sound(incision) -> None:
+    # Measured: 4 neighbours or more, condition 47 at most. Before the band's edge was closed
+    # (NodeRegion._close_band), two nodes at the first frame had 3 neighbours or 4 in a plane.
     assert min(incision.fewest_neighbors) >= MIN_NEIGHBORS
     assert max(incision.worst_condition) <= MAX_CONDITION
 

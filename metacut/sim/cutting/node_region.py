@@ -36,6 +36,9 @@ MIN_NEIGHBORS = 4
 #: Rounds of merging weak nodes per edit (a merge can leave a neighbour weak in turn).
 MERGE_ROUNDS = 3
 
+#: Rounds of widening the band where its edge nodes see too few neighbours.
+EDGE_ROUNDS = 2
+
 #: Largest moment-matrix condition number a node may keep.
 MAX_CONDITION = 1e6
 
@@ -196,6 +199,7 @@ class NodeRegion:
         sites = sites[self.site_nodes[sites] < 0]
         sites = sites[~self.frozen[self.lattice.owners[sites]]]
         changed = self._add_nodes(sites, positions, velocities, rotations)
+        changed = self._close_band(changed, positions, velocities, rotations)
         cut = np.zeros(self.capacity, dtype=bool)
         if len(swept_starts):
             cut = self._separate(first_triangle, swept_starts)
@@ -481,14 +485,12 @@ class NodeRegion:
         )
         return np.concatenate([a, b])
 
-    def _rebuild_rows(self, slots: np.ndarray) -> np.ndarray:
-        """Neighbour rows of ``slots`` from scratch: the active nodes on adjacent lattice sites
-        that the node sees (no swept triangle crosses the rest segment). The relation is
-        symmetric, so rebuilding a node and the nodes around it keeps both sides equal."""
+    def _adjacent(self, slots: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What ``slots`` (M,) see of their 26 adjacent lattice sites: the sites (M, 26) int64
+        (-1 off the lattice), the visible active nodes (M, 26) bool, and the visible sites
+        still held by a sphere that may give them later (M, 26) bool. Both within the stroke's
+        piece of the node, and no swept triangle crossing the rest segment."""
         lattice = self.lattice
-        slots = np.asarray(slots, dtype=np.int64)
-        if slots.size == 0:
-            return np.zeros((0, NEIGHBOR_SLOTS), dtype=np.int64)
         keys = lattice.keys[self.node_sites[slots]][:, None, :] + NEIGHBOR_OFFSETS[None]
         shape = np.array(lattice.grid.shape)
         inside = np.all((keys >= 0) & (keys < shape), axis=2)
@@ -515,12 +517,71 @@ class NodeRegion:
             for seen in (valid, pending):
                 flat = seen.ravel()
                 flat[pairs[blocked]] = False
+        return sites, valid, pending
+
+    def _rebuild_rows(self, slots: np.ndarray) -> np.ndarray:
+        """Neighbour rows of ``slots`` from scratch: the active nodes on adjacent lattice sites
+        that the node sees (no swept triangle crosses the rest segment). The relation is
+        symmetric, so rebuilding a node and the nodes around it keeps both sides equal."""
+        slots = np.asarray(slots, dtype=np.int64)
+        if slots.size == 0:
+            return np.zeros((0, NEIGHBOR_SLOTS), dtype=np.int64)
+        sites, valid, pending = self._adjacent(slots)
         self.pending_neighbors[slots] = pending.sum(axis=1)
+        others = self.site_nodes[np.maximum(sites, 0)]
         points = np.where(valid, self.node_points[np.maximum(others, 0)], -1)
         order = np.argsort(~valid, axis=1, kind="stable")
         rows = np.take_along_axis(points, order, axis=1)
         self.neighbors[slots] = rows
         return rows
+
+    def _compact_rows(self, slots: np.ndarray) -> None:
+        """Move the neighbours of ``slots`` to the front of their rows (-1 after them)."""
+        for slot in slots:
+            row = self.neighbors[slot]
+            valid = row[row >= 0]
+            row[:] = -1
+            row[: len(valid)] = valid
+
+    def _close_band(
+        self,
+        changed: np.ndarray,
+        positions: np.ndarray,
+        velocities: np.ndarray,
+        rotations: np.ndarray,
+    ) -> np.ndarray:
+        """Nodes at the band's edge with fewer than MIN_NEIGHBORS visible neighbours, or an
+        ill-conditioned moment matrix, take the sites they see that spheres still hold, for up
+        to EDGE_ROUNDS rounds, so that no node starts singular (two did at a stroke's first
+        frame: 3 neighbours, or 4 in one plane)."""
+        for _ in range(EDGE_ROUNDS):
+            slots = np.flatnonzero(changed & self.node_active)
+            self._compact_rows(slots)
+            mls.rest_shape(
+                self.model.point_rest_positions,
+                self.node_points,
+                self.node_active,
+                self.neighbors,
+                self.supports,
+                self.shape,
+                self.self_shape,
+                self.rest_gradient,
+                self.residual_weight,
+                self.condition,
+                slots,
+            )
+            counts = (self.neighbors[slots] >= 0).sum(axis=1)
+            unsound = (counts < MIN_NEIGHBORS) | (self.condition[slots] > MAX_CONDITION)
+            weak = slots[unsound & (self.pending_neighbors[slots] > 0)]
+            if weak.size == 0:
+                break
+            sites, _, pending = self._adjacent(weak)
+            more = np.unique(sites[pending])
+            more = more[self.site_nodes[more] < 0]
+            if more.size == 0:
+                break
+            changed |= self._add_nodes(more, positions, velocities, rotations)
+        return changed
 
     def _coupling_slots(self, slot: int) -> slice:
         start = self.coupling_base + slot * COUPLING_SLOTS
@@ -658,11 +719,7 @@ class NodeRegion:
             update = np.flatnonzero(changed & self.node_active)
             if update.size == 0:
                 return
-            for slot in update:
-                row = self.neighbors[slot]
-                valid = row[row >= 0]
-                row[:] = -1
-                row[: len(valid)] = valid
+            self._compact_rows(update)
             mls.rest_shape(
                 self.model.point_rest_positions,
                 self.node_points,
