@@ -20,6 +20,7 @@ from metacut.model.body import BodyModel
 from metacut.sim.cutting.cutter import BLADE_SEGMENTS, Cutter
 from metacut.sim.cutting.finish import finish_stages, split_crossed
 from metacut.sim.cutting.node_region import COUPLING_SLOTS, NodeRegion
+from metacut.sim.cutting.region_checkpoint import checkpoint, restore
 
 if TYPE_CHECKING:
     from metacut.simulation import Scalpel, Simulation
@@ -171,29 +172,26 @@ class Stroke:
         self.first_frame = True
 
     def frame(self, sim: Simulation) -> None:
-        """This frame's cut, before the solver runs."""
+        """This frame's cut, before the solver runs. An edit that fails leaves the region, the
+        body and the swept surface as they were before this frame.
+
+        Raises:
+            SimulationError: an edit failed (its cause chained); nothing of it is kept.
+        """
         cutter, region = self.cutter, self.region
-        state = sim.state
-        world = self.scalpel.blade()
-        rest = cutter.blade_to_rest(
-            world, self.free_model, state.point_positions, state.sphere_rotations, region
-        )
-        new = cutter.sweep.append_ribbon(self.blade_rest, rest, self.number)
-        swept = cutter.sweep.triangles[new.start : new.stop].reshape(-1, 3)
-        band = cutter.band
-        # The previous pose's band was converted last frame (or, on the first, not yet).
-        polylines = (self.blade_rest, rest) if self.first_frame else (rest,)
+        saved = checkpoint(region)
+        triangles = cutter.sweep.triangle_count
+        try:
+            rest, world = self._edit(sim)
+        except Exception as error:
+            restore(region, saved)
+            cutter.sweep.truncate(triangles)
+            raise SimulationError(
+                f"the cut of stroke {self.number} failed at this frame ({type(error).__name__}: "
+                f"{error}); the organ is as it was before the frame. Lift the scalpel to finish "
+                "the stroke so far, or move the blade on"
+            ) from error
         self.first_frame = False
-        for polyline in polylines:
-            region.advance(
-                polyline,
-                band,
-                new.start,
-                swept if polyline is rest else np.zeros((0, 3)),
-                state.point_positions,
-                state.point_velocities,
-                state.sphere_rotations,
-            )
         self.peak_nodes = max(self.peak_nodes, region.node_count)
         depth = cutter.inside_fraction(rest) * self.scalpel.length
         motion = world[0] - self.blade_world[0]
@@ -204,6 +202,31 @@ class Stroke:
             self.force = np.zeros(3)
         self.blade_rest = rest
         self.blade_world = world
+
+    def _edit(self, sim: Simulation) -> tuple[np.ndarray, np.ndarray]:
+        """Sweep the blade's ribbon and edit the region; returns the blade's rest and world
+        polylines."""
+        cutter, region = self.cutter, self.region
+        state = sim.state
+        world = self.scalpel.blade()
+        rest = cutter.blade_to_rest(
+            world, self.free_model, state.point_positions, state.sphere_rotations, region
+        )
+        new = cutter.sweep.append_ribbon(self.blade_rest, rest, self.number)
+        swept = cutter.sweep.triangles[new.start : new.stop].reshape(-1, 3)
+        # The previous pose's band was converted last frame (or, on the first, not yet).
+        polylines = (self.blade_rest, rest) if self.first_frame else (rest,)
+        for polyline in polylines:
+            region.advance(
+                polyline,
+                cutter.band,
+                new.start,
+                swept if polyline is rest else np.zeros((0, 3)),
+                state.point_positions,
+                state.point_velocities,
+                state.sphere_rotations,
+            )
+        return rest, world
 
 
 def begin_stroke(sim: Simulation, scalpel: Scalpel) -> Stroke:

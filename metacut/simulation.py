@@ -963,7 +963,11 @@ class Simulation:
         self._backup.copy_points_from(self.state)
         stroke = self._stroke
         if stroke is not None:
-            stroke.frame(self)
+            try:
+                stroke.frame(self)
+            except SimulationError:
+                self.state.copy_points_from(self._backup)
+                raise
             self.solver.refresh()
         instruments = time.perf_counter()
         self.solver.step(self.state, self.state, self.control, self.frame_dt)

@@ -221,6 +221,14 @@ class SweptSurface:
             )
         return self._append(triangles, strokes.astype(np.int64))
 
+    def truncate(self, count: int) -> None:
+        """Drop the triangles from index ``count`` on (a failed frame's ribbon)."""
+        if not 0 <= count <= self._count:
+            raise SimulationError(f"cannot truncate {self._count} triangles to {count}")
+        if count < self._count:
+            self._count = count
+            self._rebuild_grid()
+
     def _append(self, triangles: np.ndarray, strokes: np.ndarray) -> range:
         first, count = self._count, len(triangles)
         if count == 0:

@@ -104,3 +104,83 @@ def test_every_active_node_keeps_shape_vectors_that_sum_to_zero(
     gone = np.flatnonzero(~region.node_active[: region.used] & ~region.lumps[: region.used])
     links = region.coupling_base + gone[:, None] * COUPLING_SLOTS + np.arange(COUPLING_SLOTS)
     assert not np.isfinite(stroke.free_model.link_compliances[links]).any()
+
+
+def _cutting_sim(organ: mc.Organ) -> tuple[mc.Simulation, mc.Scalpel, list[np.ndarray]]:
+    """A simulation pressing a blade 2 cm deep into the organ, and the blade's path (12 frames
+    along +x; no gravity)."""
+    sim = mc.Simulation(organ, gravity=(0.0, 0.0, 0.0))
+    rest = sim.model.point_rest_positions
+    lower, upper = rest.min(axis=0), rest.max(axis=0)
+    start = np.array([lower[0] - 0.01, upper[1] - 0.02, 0.5 * (lower[2] + upper[2]) + 0.003])
+    scalpel = sim.add_scalpel(length=0.07)
+    scalpel.move_to(start)
+    sim.step()
+    scalpel.press()
+    path = [start + np.array([0.01 * (k + 1), 0.0, 0.0]) for k in range(12)]
+    return sim, scalpel, path
+
+
+def _cut_arrays(sim: mc.Simulation) -> dict[str, np.ndarray]:
+    region, model, state = sim._stroke.region, sim.model, sim.state
+    return {
+        "positions": state.point_positions.copy(),
+        "velocities": state.point_velocities.copy(),
+        "masses": model.point_masses.copy(),
+        "rest": model.point_rest_positions.copy(),
+        "compliances": model.link_compliances.copy(),
+        "link_points": model.link_points.copy(),
+        "volume_compliances": model.volume_compliances.copy(),
+        "cluster_shape": model.cluster_shape.copy(),
+        "neighbors": region.neighbors.copy(),
+        "active": region.node_active.copy(),
+        "shape": region.shape[region.node_active].copy(),
+        "site_nodes": region.site_nodes.copy(),
+        "triangles": sim._cutter.sweep.triangles.copy(),
+    }
+
+
+def test_a_failed_cut_frame_keeps_the_last_good_state_and_the_cut_goes_on(
+    organ: mc.Organ, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """An edit failing half way through a frame (after nodes were added and links cut) leaves
+    the body, the region and the swept surface as before the frame: stepping that frame again
+    gives, bit for bit, what a simulation without the failure has."""
+    plain, plain_scalpel, path = _cutting_sim(organ)
+    failing, failing_scalpel, _ = _cutting_sim(organ)
+    for tip in path[:6]:
+        for sim, scalpel in ((plain, plain_scalpel), (failing, failing_scalpel)):
+            scalpel.move_to(tip)
+            sim.step()
+    before = _cut_arrays(failing)
+    region = failing._stroke.region
+    nodes, used = region.node_count, region.used
+    used_at_failure = []
+
+    def fail(*args: object) -> None:
+        used_at_failure.append(region.used)
+        raise RuntimeError("injected")
+
+    monkeypatch.setattr(region, "_rebuild_shapes", fail)
+    failing_scalpel.move_to(path[6])
+    with pytest.raises(mc.SimulationError, match=r"injected.*as it was before the frame"):
+        failing.step()
+    assert used_at_failure[0] > used > 0  # the frame had added nodes when it failed
+    assert region.used == used and region.node_count == nodes
+    after = _cut_arrays(failing)
+    for name, value in before.items():
+        np.testing.assert_array_equal(after[name], value, err_msg=name)
+    monkeypatch.undo()
+    for tip in path[6:]:
+        for sim, scalpel in ((plain, plain_scalpel), (failing, failing_scalpel)):
+            scalpel.move_to(tip)
+            sim.step()
+    assert failing._stroke.region.node_count > nodes
+    end, expected = _cut_arrays(failing), _cut_arrays(plain)
+    for name, value in expected.items():
+        np.testing.assert_array_equal(end[name], value, err_msg=name)
+    for scalpel in (plain_scalpel, failing_scalpel):
+        scalpel.lift()
+    mass = organ.sphere_masses.sum()
+    assert abs(failing.model.point_masses.sum() - mass) <= 1e-12 * mass
+    np.testing.assert_array_equal(failing.state.point_positions, plain.state.point_positions)
