@@ -17,6 +17,7 @@ import argparse
 import json
 import math
 import sys
+import traceback
 from collections import Counter
 
 import numpy as np
@@ -72,6 +73,13 @@ def main(argv: list[str] | None = None) -> int:
         except Exception as error:  # every kind counts as a fault, and the soak goes on
             faults += 1
             kinds[f"{type(error).__name__}: {str(error)[:80]}"] += 1
+            where = traceback.extract_tb(error.__traceback__)[-1]
+            print(
+                f"stroke {number + 1}: fault {type(error).__name__} at {where.filename}:"
+                f"{where.lineno}: {str(error)[:300]}",
+                file=sys.stderr,
+                flush=True,
+            )
             sim = mc.Simulation(sim.organ, gravity=(0.0, 0.0, 0.0))
             sim.add_scalpel()
             continue
