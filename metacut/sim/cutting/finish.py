@@ -135,7 +135,12 @@ def finish_stages(
     radii = [organ.sphere_radii[survivors_mask] * region.radius_scales[survivors_mask]]
     kept = 1.0 - region.taken / region.sphere_masses
     masses = [organ.sphere_masses[survivors_mask] * np.maximum(kept[survivors_mask], 0.0)]
-    _give_lumps(region, centres[0], masses[0])
+    # the piece (shell) each sphere's material belonged to when the stroke began: a stroke
+    # only separates, so no new link, merge or mass share joins two of them (two pieces
+    # adjacent in rest with no swept surface between them, 0.7 m apart, were linked: the
+    # settle after the swap diverged, bench/cut_soak.py stroke 291)
+    pieces = [region.sphere_shells[survivors_mask]]
+    _give_lumps(region, centres[0], masses[0], pieces[0])
     active, labels, count = node_groups(region)
     surface = organ.surface
     surface_triangles = surface.vertices[surface.faces]
@@ -162,10 +167,12 @@ def finish_stages(
         masses.append(m)
         donors.append(slots)
         made_by.append(np.full(len(r), group, dtype=np.int64))
+        pieces.append(np.full(len(r), region.sphere_shells[region.node_owner[slots[0]]]))
         yield
     centres_all = np.concatenate(centres)
     radii_all = np.concatenate(radii)
     masses_all = np.concatenate(masses)
+    pieces_all = np.concatenate(pieces)
     new_first = int(survivors_mask.sum())
     radii_all[new_first:], straddling = _fit_extent(
         centres_all[new_first:], radii_all[new_first:], crosses
@@ -182,13 +189,17 @@ def finish_stages(
             [old_straddling, straddling | dense | (radii_all[new_first:] < MIN_RADIUS * s)]
         ),
         crosses,
+        pieces_all,
     )
+    pieces_all = pieces_all[kept]
     position = np.cumsum(kept) - 1
     alive = survivors >= 0
     survivors[alive] = np.where(kept[survivors[alive]], position[survivors[alive]], -1)
     new_first = int(kept[:new_first].sum())
     new_spheres = np.arange(new_first, len(radii_all), dtype=np.int64)
-    links = _links(organ, region, survivors, centres_all, radii_all, new_spheres, crosses)
+    links = _links(
+        organ, region, survivors, centres_all, radii_all, new_spheres, crosses, pieces_all
+    )
     yield
     offsets, neighbors = adjacency_csr(links, len(radii_all))
     shells = _shells(links, len(radii_all))
@@ -366,13 +377,15 @@ def _merge_away(
     new_first: int,
     straddling: np.ndarray,
     crosses: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    pieces: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Drop the spheres that straddle a cut (``straddling`` (S,) bool) and the new ones (from
     ``new_first`` on) that coincide with an earlier sphere, sharing each one's mass among the
     nearest remaining spheres that it sees (no cut between the centres) by their ball
     volumes, so total mass is unchanged. (All of it to the nearest one it sees made spheres
     of up to 190 balls of tissue after 140 strokes of bench/cut_soak.py.) Returns the centres,
-    radii and masses kept and (S,) bool which were."""
+    radii and masses kept and (S,) bool which were. Mass stays within its piece (``pieces``
+    (S,) int64) unless none of the candidates is of it."""
     count = len(radii)
     keep = ~straddling
     rounded = np.round(centres / 1e-7).astype(np.int64)
@@ -389,8 +402,12 @@ def _merge_away(
     _, near = cKDTree(centres[kept]).query(centres[gone], k=k)
     near = kept[np.asarray(near).reshape(len(gone), k)]
     starts = np.repeat(centres[gone], k, axis=0)
-    seen = ~crosses(starts, centres[near.ravel()]).reshape(near.shape)
-    seen[~seen.any(axis=1), 0] = True  # none seen: the nearest
+    same = pieces[near] == pieces[gone][:, None]
+    seen = ~crosses(starts, centres[near.ravel()]).reshape(near.shape) & same
+    unseen = ~seen.any(axis=1)
+    seen[unseen] = same[unseen]  # none seen: those of its piece
+    unseen = ~seen.any(axis=1)
+    seen[unseen, 0] = True  # none of its piece: the nearest
     weights = np.where(seen, radii[near] ** 3, 0.0)
     shares = masses[gone, None] * weights / weights.sum(axis=1, keepdims=True)
     masses = masses.copy()
@@ -419,10 +436,13 @@ def cut_link_mask(
     return crosses(rest[ends[:, 0]], rest[ends[:, 1]])
 
 
-def _give_lumps(region: NodeRegion, survivor_centres: np.ndarray, masses: np.ndarray) -> None:
+def _give_lumps(
+    region: NodeRegion, survivor_centres: np.ndarray, masses: np.ndarray, pieces: np.ndarray
+) -> None:
     """Isolated lumps give their mass to the nearest active node (a stroke's end), or, with no
     active node left, to the nearest surviving sphere (``survivor_centres`` (K, 3) m rest,
-    ``masses`` (K,) kg, edited in place): until then their mass left the organ."""
+    ``masses`` (K,) kg, edited in place, ``pieces`` (K,) int64 their pieces), of the lump's
+    piece where there is one: until then their mass left the organ."""
     model = region.model
     lumps = np.flatnonzero(region.lumps)
     active = np.flatnonzero(region.node_active)
@@ -434,18 +454,41 @@ def _give_lumps(region: NodeRegion, survivor_centres: np.ndarray, masses: np.nda
             region.node_active[lumps] = True  # each a group of its own, re-sphered
             region.lumps[lumps] = False
             return
-        _, nearest = cKDTree(survivor_centres).query(rest[region.node_points[lumps]])
-        np.add.at(masses, np.atleast_1d(nearest), model.point_masses[region.node_points[lumps]])
+        nearest = _nearest_of_piece(
+            survivor_centres,
+            pieces,
+            rest[region.node_points[lumps]],
+            region.sphere_shells[region.node_owner[lumps]],
+        )
+        np.add.at(masses, nearest, model.point_masses[region.node_points[lumps]])
         model.point_masses[region.node_points[lumps]] = 0.0
         region.lumps[lumps] = False
         return
-    _, nearest = cKDTree(rest[region.node_points[active]]).query(rest[region.node_points[lumps]])
-    for lump, target in zip(lumps, active[np.atleast_1d(nearest)], strict=True):
+    nearest = _nearest_of_piece(
+        rest[region.node_points[active]],
+        region.sphere_shells[region.node_owner[active]],
+        rest[region.node_points[lumps]],
+        region.sphere_shells[region.node_owner[lumps]],
+    )
+    for lump, target in zip(lumps, active[nearest], strict=True):
         model.point_masses[region.node_points[target]] += model.point_masses[
             region.node_points[lump]
         ]
         model.point_masses[region.node_points[lump]] = 0.0
         region.lumps[lump] = False
+
+
+def _nearest_of_piece(
+    points: np.ndarray, pieces: np.ndarray, queries: np.ndarray, query_pieces: np.ndarray
+) -> np.ndarray:
+    """(Q,) int64 index of the nearest of ``points`` (K, 3) of each query's piece among its
+    LONELY_CANDIDATES nearest, else the nearest."""
+    k = min(LONELY_CANDIDATES, len(points))
+    _, near = cKDTree(points).query(queries, k=k)
+    near = np.asarray(near).reshape(len(queries), k)
+    same = pieces[near] == query_pieces[:, None]
+    first = np.argmax(same, axis=1)
+    return np.where(same.any(axis=1), near[np.arange(len(queries)), first], near[:, 0])
 
 
 def _boundary(
@@ -486,9 +529,11 @@ def _links(
     radii: np.ndarray,
     new_spheres: np.ndarray,
     crosses: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    pieces: np.ndarray,
 ) -> np.ndarray:
     """Sphere links of the cut organ: surviving old links whose point links were all kept, and
-    links of overlapping new spheres (with each other and with survivors) that cross no cut."""
+    links of overlapping new spheres (with each other and with survivors) that cross no cut
+    and join no two pieces of the stroke's start (``pieces`` (S,) int64)."""
     model = region.model
     pairs = organ.link_pairs
     keep = (survivors[pairs[:, 0]] >= 0) & (survivors[pairs[:, 1]] >= 0)
@@ -500,6 +545,7 @@ def _links(
     keep &= ~np.isin(pairs[:, 0] * count + pairs[:, 1], cut_keys)
     old = survivors[pairs[keep]]
     new = resphere.links_between(centres, radii, new_spheres, crosses)
+    new = new[pieces[new[:, 0]] == pieces[new[:, 1]]]
     new = new[np.argsort(_span(new, centres, radii), kind="stable")]
     degree = np.bincount(old.ravel(), minlength=len(radii))
     chosen = _greedy_capped(new, degree, MAX_LINKS)
@@ -508,12 +554,17 @@ def _links(
             old,
             new[chosen],
             _lonely_links(
-                links_so_far(old, new[chosen], len(radii)), centres, new_spheres, crosses
+                links_so_far(old, new[chosen], len(radii)), centres, new_spheres, crosses, pieces
             ),
         ]
     )
     links = _join_fragments(
-        links.astype(np.int64), centres, radii, crosses, JOIN_REACH * region.lattice.spacing
+        links.astype(np.int64),
+        centres,
+        radii,
+        crosses,
+        JOIN_REACH * region.lattice.spacing,
+        pieces,
     )
     links = np.sort(links, axis=1)
     return np.unique(links[links[:, 0] != links[:, 1]], axis=0)
@@ -525,11 +576,13 @@ def _join_fragments(
     radii: np.ndarray,
     crosses: Callable[[np.ndarray, np.ndarray], np.ndarray],
     reach: float,
+    pieces: np.ndarray,
 ) -> np.ndarray:
     """``links`` plus, for each connected group of spheres, its shortest link to a sphere of
     another group within ``reach`` (m) of touching it (``|c_i - c_j| < r_i + r_j + reach``)
-    with no cut between their centres: material on one side of a cut stays one piece, while
-    pieces a cut separated have no such pair."""
+    with no cut between their centres, in the same piece of the stroke's start (``pieces``):
+    material on one side of a cut stays one piece, while pieces a cut separated have no such
+    pair."""
     count = len(radii)
     for _ in range(3):
         labels = _shells(links, count)
@@ -540,8 +593,10 @@ def _join_fragments(
         source = np.repeat(np.arange(count), k)
         target = near.ravel()
         gap = distance.ravel()
-        touching = (labels[source] != labels[target]) & (
-            gap < radii[source] + radii[target] + reach
+        touching = (
+            (labels[source] != labels[target])
+            & (pieces[source] == pieces[target])
+            & (gap < radii[source] + radii[target] + reach)
         )
         source, target, gap = source[touching], target[touching], gap[touching]
         if source.size == 0:
@@ -566,9 +621,11 @@ def _lonely_links(
     centres: np.ndarray,
     new_spheres: np.ndarray,
     crosses: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    pieces: np.ndarray,
 ) -> np.ndarray:
-    """A link from each new sphere left without any to its nearest sphere it sees (no cut
-    between their centres), so no sphere of a piece floats free of it."""
+    """A link from each new sphere left without any to its nearest sphere of its piece
+    (``pieces``) it sees (no cut between their centres), so no sphere of a piece floats free
+    of it."""
     lonely = new_spheres[degree[new_spheres] == 0]
     if lonely.size == 0:
         return np.zeros((0, 2), dtype=np.int64)
@@ -577,6 +634,7 @@ def _lonely_links(
     near = np.asarray(near).reshape(len(lonely), k)[:, 1:]
     starts = np.repeat(centres[lonely], near.shape[1], axis=0)
     blocked = crosses(starts, centres[near.ravel()]).reshape(near.shape)
+    blocked |= pieces[near] != pieces[lonely][:, None]
     first = np.argmax(~blocked, axis=1)
     found = ~blocked[np.arange(len(lonely)), first]
     return np.stack([lonely[found], near[np.arange(len(lonely)), first][found]], axis=1)
