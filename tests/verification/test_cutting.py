@@ -3,6 +3,8 @@ state after the stroke, pieces that move on their own, and a cut organ that save
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, example, given, settings
@@ -10,6 +12,8 @@ from hypothesis import strategies as st
 
 import metacut as mc
 from metacut.errors import OrganFileError
+from metacut.geometry.node_lattice import connected_pieces
+from metacut.geometry.sphere_graph import adjacency_csr, laplacian_rest
 from tests.verification.conftest import (
     assert_two_pieces_split_by_plane,
     box_organ,
@@ -355,3 +359,56 @@ def _check_after_stroke(sim: mc.Simulation, mass: float) -> None:
     assert np.isfinite(sim.state.point_positions).all()
     assert np.abs(sim.state.point_velocities).max() < 1.0  # m/s: no explosion
     assert sim._stroke is None and sim.model.point_count == 5 * sim.model.sphere_count
+
+
+def _split_without_a_cut(organ: mc.Organ, x: float) -> mc.Organ:
+    """``organ`` with every sphere link across the plane at ``x`` removed and no swept surface
+    there: two pieces touching in rest (as merges and lumps can leave them in a long
+    dissection)."""
+    side = organ.sphere_centers[:, 0] < x
+    keep = side[organ.link_pairs[:, 0]] == side[organ.link_pairs[:, 1]]
+    links = organ.link_pairs[keep]
+    offsets, neighbors = adjacency_csr(links, len(organ.sphere_radii))
+    return replace(
+        organ,
+        link_pairs=links,
+        link_rest_lengths=organ.link_rest_lengths[keep],
+        sphere_neighbor_offsets=offsets,
+        sphere_neighbor_indices=neighbors,
+        sphere_laplacian_rest=laplacian_rest(organ.sphere_centers, offsets, neighbors),
+        sphere_shells=connected_pieces(len(organ.sphere_radii), links)[0],
+        link_diagonals=None if organ.link_diagonals is None else organ.link_diagonals[keep],
+    )
+
+
+def test_a_stroke_never_joins_two_pieces_that_touch_in_rest(box: mc.Organ) -> None:
+    """Two pieces touching in rest at x = L/2, with no swept surface between them, the right
+    one moved 30 cm away; a shallow stroke along x across both: the new spheres of either
+    side stay in their piece (joined, the two pieces 30 cm apart blew up in the soak)."""
+    organ = _split_without_a_cut(box, 0.5 * LENGTH)
+    sim = mc.Simulation(organ, gravity=(0.0, 0.0, 0.0))
+    assert len(sim.pieces()) == 2
+    right = np.isin(
+        sim.model.point_spheres, np.flatnonzero(organ.sphere_centers[:, 0] >= 0.5 * LENGTH)
+    )
+    sim.state.point_positions[right] += np.array([0.0, 0.3, 0.0])
+    sim.step()
+    scalpel = sim.add_scalpel(length=0.05)
+    start = np.array([-0.01, 0.5 * HEIGHT - 0.015, 0.003])
+    scalpel.move_to(start)
+    sim.step()
+    scalpel.press()
+    for frame in range(12):
+        scalpel.move_to(start + np.array([(LENGTH + 0.02) * (frame + 1) / 12, 0.0, 0.0]))
+        sim.step()
+    scalpel.lift()
+    pieces = sim.pieces()
+    assert len(pieces) == 2
+    x = sim.state.point_positions
+    for piece in pieces:
+        heights = x[sim.model.sphere_centre_points[piece.spheres], 1]
+        assert heights.max() - heights.min() < 0.1  # never across the 30 cm gap
+    mass = box.sphere_masses.sum()
+    assert abs(sim.model.point_masses.sum() - mass) <= 1e-12 * mass
+    sim.step(30)
+    assert float(np.linalg.norm(sim.state.point_velocities, axis=1).max()) < 0.1
