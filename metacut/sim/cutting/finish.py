@@ -385,7 +385,7 @@ def _merge_away(
     volumes, so total mass is unchanged. (All of it to the nearest one it sees made spheres
     of up to 190 balls of tissue after 140 strokes of bench/cut_soak.py.) Returns the centres,
     radii and masses kept and (S,) bool which were. Mass stays within its piece (``pieces``
-    (S,) int64) unless none of the candidates is of it."""
+    (S,) int64) where a sphere of it is seen."""
     count = len(radii)
     keep = ~straddling
     rounded = np.round(centres / 1e-7).astype(np.int64)
@@ -402,12 +402,10 @@ def _merge_away(
     _, near = cKDTree(centres[kept]).query(centres[gone], k=k)
     near = kept[np.asarray(near).reshape(len(gone), k)]
     starts = np.repeat(centres[gone], k, axis=0)
-    same = pieces[near] == pieces[gone][:, None]
-    seen = ~crosses(starts, centres[near.ravel()]).reshape(near.shape) & same
-    unseen = ~seen.any(axis=1)
-    seen[unseen] = same[unseen]  # none seen: those of its piece
-    unseen = ~seen.any(axis=1)
-    seen[unseen, 0] = True  # none of its piece: the nearest
+    visible = ~crosses(starts, centres[near.ravel()]).reshape(near.shape)
+    preferred = visible & (pieces[near] == pieces[gone][:, None])
+    seen = np.where(preferred.any(axis=1)[:, None], preferred, visible)
+    seen[~seen.any(axis=1), 0] = True  # none seen: the nearest
     weights = np.where(seen, radii[near] ** 3, 0.0)
     shares = masses[gone, None] * weights / weights.sum(axis=1, keepdims=True)
     masses = masses.copy()
