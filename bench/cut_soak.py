@@ -50,6 +50,15 @@ def _stroke(sim, rng: np.random.Generator) -> tuple[list[float], int]:
     return times, peak
 
 
+def _densest(sim) -> float:
+    """The largest sphere mass over its ball's (rho 4/3 pi r^3): tiny spheres that took much
+    mass ring at the substep."""
+    model = sim.model
+    masses = model.point_masses[model.sphere_points].sum(axis=1)
+    balls = model.density * 4.0 / 3.0 * math.pi * model.sphere_rest_radii**3
+    return float((masses / balls).max(initial=0.0))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--strokes", type=int, default=100)
@@ -65,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     rng = np.random.default_rng(args.seed)
     sim = mc.Simulation(organ, gravity=(0.0, 0.0, 0.0))
     sim.add_scalpel()
-    faults, drift, peak, times = 0, 0.0, 0, []
+    faults, drift, peak, densest, times = 0, 0.0, 0, 0.0, []
     kinds: Counter[str] = Counter()
     for number in range(args.strokes):
         try:
@@ -98,12 +107,14 @@ def main(argv: list[str] | None = None) -> int:
         times += stroke_times
         peak = max(peak, stroke_peak)
         drift = max(drift, abs(float(sim.model.point_masses.sum()) - mass) / mass)
+        densest = max(densest, _densest(sim))
     result = {
         "strokes": args.strokes,
         "faults": faults,
         "fault_kinds": dict(kinds),
         "mass_drift_rel": drift,
         "peak_nodes": peak,
+        "densest_sphere_ratio": densest,
         "spheres_after": sim.model.sphere_count,
         "pieces_after": len(sim.pieces()),
         "frame_ms_median": float(np.median(times)) if times else None,
