@@ -535,13 +535,27 @@ class NodeRegion:
         self.neighbors[slots] = rows
         return rows
 
-    def _compact_rows(self, slots: np.ndarray) -> None:
-        """Move the neighbours of ``slots`` to the front of their rows (-1 after them)."""
+    def refresh_shapes(self, slots: np.ndarray) -> None:
+        """MLS shape functions of ``slots`` (M,) int64 from their rest positions and neighbour
+        rows (compacted first: the neighbours at the front, -1 after them)."""
         for slot in slots:
             row = self.neighbors[slot]
             valid = row[row >= 0]
             row[:] = -1
             row[: len(valid)] = valid
+        mls.rest_shape(
+            self.model.point_rest_positions,
+            self.node_points,
+            self.node_active,
+            self.neighbors,
+            self.supports,
+            self.shape,
+            self.self_shape,
+            self.rest_gradient,
+            self.residual_weight,
+            self.condition,
+            np.asarray(slots, dtype=np.int64),
+        )
 
     def _close_band(
         self,
@@ -556,20 +570,7 @@ class NodeRegion:
         frame: 3 neighbours, or 4 in one plane)."""
         for _ in range(EDGE_ROUNDS):
             slots = np.flatnonzero(changed & self.node_active)
-            self._compact_rows(slots)
-            mls.rest_shape(
-                self.model.point_rest_positions,
-                self.node_points,
-                self.node_active,
-                self.neighbors,
-                self.supports,
-                self.shape,
-                self.self_shape,
-                self.rest_gradient,
-                self.residual_weight,
-                self.condition,
-                slots,
-            )
+            self.refresh_shapes(slots)
             counts = (self.neighbors[slots] >= 0).sum(axis=1)
             unsound = (counts < MIN_NEIGHBORS) | (self.condition[slots] > MAX_CONDITION)
             weak = slots[unsound & (self.pending_neighbors[slots] > 0)]
@@ -712,27 +713,14 @@ class NodeRegion:
         MERGE_ROUNDS rounds; the nodes the last round changed are rebuilt all the same).
         So is a weak node that sees no adjacent site still held by a sphere (in a sliver of
         tissue between cuts or at the organ's surface, it can never gain neighbours). Nodes at
-        the band's edge are weak only because their neighbours are still spheres: they keep
-        the regularised moment matrix, and their couplings carry them."""
+        the band's edge that are weak only because their neighbours are still spheres were
+        given those sites by :meth:`_close_band`."""
         weak_allowed = cut.copy()
         for merge_round in range(MERGE_ROUNDS + 1):
             update = np.flatnonzero(changed & self.node_active)
             if update.size == 0:
                 return
-            self._compact_rows(update)
-            mls.rest_shape(
-                self.model.point_rest_positions,
-                self.node_points,
-                self.node_active,
-                self.neighbors,
-                self.supports,
-                self.shape,
-                self.self_shape,
-                self.rest_gradient,
-                self.residual_weight,
-                self.condition,
-                update.astype(np.int64),
-            )
+            self.refresh_shapes(update)
             if merge_round == MERGE_ROUNDS:
                 # the last round's merges changed these rows: their shapes must be rebuilt
                 # (stale ones no longer sum to zero and push the whole body: a soak stroke

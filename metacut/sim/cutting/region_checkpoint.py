@@ -15,7 +15,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from metacut.sim.cutting.node_region import COUPLING_SLOTS, NodeRegion
-from metacut.sim.mls import kernels as mls
 
 #: Region arrays indexed by node slot: copied up to the slots in use.
 _SLOT_ARRAYS = (
@@ -133,17 +132,4 @@ def restore(region: NodeRegion, saved: RegionCheckpoint) -> None:
     model.link_points[kept_links:links] = np.repeat(region.node_points[freed], COUPLING_SLOTS)[
         :, None
     ]
-    active = np.flatnonzero(region.node_active)
-    mls.rest_shape(
-        model.point_rest_positions,
-        region.node_points,
-        region.node_active,
-        region.neighbors,
-        region.supports,
-        region.shape,
-        region.self_shape,
-        region.rest_gradient,
-        region.residual_weight,
-        region.condition,
-        active.astype(np.int64),
-    )
+    region.refresh_shapes(np.flatnonzero(region.node_active))
