@@ -569,11 +569,12 @@ class NodeRegion:
         to EDGE_ROUNDS rounds, so that no node starts singular (two did at a stroke's first
         frame: 3 neighbours, or 4 in one plane)."""
         for _ in range(EDGE_ROUNDS):
-            slots = np.flatnonzero(changed & self.node_active)
+            # only nodes that see sites still held by spheres can be helped
+            slots = np.flatnonzero(changed & self.node_active & (self.pending_neighbors > 0))
             self.refresh_shapes(slots)
             counts = (self.neighbors[slots] >= 0).sum(axis=1)
             unsound = (counts < MIN_NEIGHBORS) | (self.condition[slots] > MAX_CONDITION)
-            weak = slots[unsound & (self.pending_neighbors[slots] > 0)]
+            weak = slots[unsound]
             if weak.size == 0:
                 break
             sites, _, pending = self._adjacent(weak)
@@ -614,8 +615,9 @@ class NodeRegion:
         # thousand nodes at once); ties by sphere index
         nearest = np.argpartition(power, COUPLED_SPHERES - 1, axis=1)[:, :COUPLED_SPHERES]
         least = np.take_along_axis(power, nearest, axis=1)
-        nearest = np.take_along_axis(nearest, np.lexsort((nearest, least), axis=1), axis=1)
-        covering = np.isfinite(np.take_along_axis(power, nearest, axis=1))
+        order = np.lexsort((nearest, least), axis=1)
+        nearest = np.take_along_axis(nearest, order, axis=1)
+        covering = np.isfinite(np.take_along_axis(least, order, axis=1))
         nearest = np.minimum(nearest, model.sphere_count - 1)
         points = model.sphere_points[nearest]
         valid = np.repeat(covering[:, :, None], POINTS_PER_SPHERE, axis=2).reshape(len(slots), -1)

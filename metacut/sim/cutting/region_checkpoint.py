@@ -56,7 +56,9 @@ class RegionCheckpoint:
 
     used: int
     merged: int
-    region: dict[str, np.ndarray]
+    slot_arrays: dict[str, np.ndarray]  # prefix of the slots in use
+    whole_arrays: dict[str, np.ndarray]
+    replaced: dict[str, np.ndarray]  # by reference
     model: dict[str, np.ndarray]
     links: tuple[np.ndarray, ...]  # the link compliances (model's, the held copy's), prefix
     base_links: tuple[np.ndarray, ...]  # their bases, prefix
@@ -66,16 +68,15 @@ def checkpoint(region: NodeRegion) -> RegionCheckpoint:
     """Copy what the next edits of ``region`` may change."""
     points, links, slots = region.live_counts()
     model = region.model
-    copies = {name: getattr(region, name)[:slots].copy() for name in _SLOT_ARRAYS}
-    copies |= {name: getattr(region, name).copy() for name in _WHOLE_ARRAYS}
-    copies |= {name: getattr(region, name) for name in _REPLACED}
     model_copies = {name: getattr(model, name)[:points].copy() for name in _POINT_ARRAYS}
     model_copies |= {name: getattr(model, name)[:links].copy() for name in _LINK_ARRAYS}
     model_copies |= {name: getattr(model, name).copy() for name in _MODEL_ARRAYS}
     return RegionCheckpoint(
         used=region.used,
         merged=region.merged,
-        region=copies,
+        slot_arrays={name: getattr(region, name)[:slots].copy() for name in _SLOT_ARRAYS},
+        whole_arrays={name: getattr(region, name).copy() for name in _WHOLE_ARRAYS},
+        replaced={name: getattr(region, name) for name in _REPLACED},
         model=model_copies,
         links=tuple(array[:links].copy() for array in region.link_arrays),
         base_links=tuple(array[:links].copy() for array in region.base_link_compliances),
@@ -90,13 +91,12 @@ def restore(region: NodeRegion, saved: RegionCheckpoint) -> None:
     points, links, slots = region.live_counts()
     region.used, region.merged = saved.used, saved.merged
     kept_points, kept_links, kept_slots = region.live_counts()
-    for name, value in saved.region.items():
-        if name in _SLOT_ARRAYS:
-            getattr(region, name)[:kept_slots] = value
-        elif name in _WHOLE_ARRAYS:
-            getattr(region, name)[:] = value
-        else:
-            setattr(region, name, value)
+    for name, value in saved.slot_arrays.items():
+        getattr(region, name)[:kept_slots] = value
+    for name, value in saved.whole_arrays.items():
+        getattr(region, name)[:] = value
+    for name, value in saved.replaced.items():
+        setattr(region, name, value)
     for name, value in saved.model.items():
         target = getattr(model, name)
         target[: len(value)] = value
