@@ -1,12 +1,12 @@
 """The inverse inertia that the Laplacian constraints take their spin correction from
-(``constraints.inverse_symmetric3``): exact for a solid group, bounded for a collinear one."""
+(``constraints.inverse_inertia``): exact for a solid group, bounded for a collinear one."""
 
 from __future__ import annotations
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from metacut.sim.xpbd.constraints import inverse_symmetric3, solve_symmetric3
+from metacut.sim.xpbd.constraints import inverse_inertia
 
 
 def _tensor(points: np.ndarray, masses: np.ndarray) -> np.ndarray:
@@ -18,7 +18,7 @@ def _tensor(points: np.ndarray, masses: np.ndarray) -> np.ndarray:
 
 
 def _inverse(tensor: np.ndarray) -> np.ndarray:
-    a00, a01, a02, a11, a12, a22 = inverse_symmetric3(
+    a00, a01, a02, a11, a12, a22 = inverse_inertia(
         tensor[0, 0], tensor[0, 1], tensor[0, 2], tensor[1, 1], tensor[1, 2], tensor[2, 2]
     )
     return np.array([[a00, a01, a02], [a01, a11, a12], [a02, a12, a22]])
@@ -48,15 +48,7 @@ def test_a_collinear_groups_inverse_is_bounded_and_spins_it_about_its_normals() 
         trace = np.trace(tensor)
         worst = max(worst, np.abs(_inverse(tensor)).max() * trace)
         normal = np.cross(axis, rng.standard_normal(3))
-        spin = solve_symmetric3(
-            tensor[0, 0],
-            tensor[0, 1],
-            tensor[0, 2],
-            tensor[1, 1],
-            tensor[1, 2],
-            tensor[2, 2],
-            *normal,
-        )
+        spin = _inverse(tensor) @ normal
         reduced = masses.prod() / masses.sum() * spacing**2
         np.testing.assert_allclose(
             spin, normal / reduced, rtol=1e-5, atol=1e-5 * np.linalg.norm(normal / reduced)

@@ -31,24 +31,28 @@ def determinant9(f00, f01, f02, f10, f11, f12, f20, f21, f22):
     )
 
 
-#: Relative diagonal shift of an inertia tensor before it is inverted
-#: (:func:`inverse_symmetric3`).
+#: Relative diagonal shift of a Laplacian group's inertia before it is inverted
+#: (:func:`inverse_inertia`).
 INERTIA_REGULARISATION = 1e-9
 
 
 @njit(cache=True)
-def inverse_symmetric3(i00, i01, i02, i11, i12, i22):
-    """The six entries ``(00, 01, 02, 11, 12, 22)`` of ``(I + eps tr(I) 1)^-1`` for a symmetric
-    3x3 ``I`` (an inertia tensor), ``eps = INERTIA_REGULARISATION``; zeros when it is singular.
+def inverse_inertia(i00, i01, i02, i11, i12, i22):
+    """The six entries ``(00, 01, 02, 11, 12, 22)`` of ``(I + eps tr(I) 1)^-1`` for an inertia
+    tensor ``I``, ``eps = INERTIA_REGULARISATION``.
 
     The shift bounds the inverse of a collinear group's inertia (a sphere with one neighbour:
     singular but for rounding), which came out near 1e19 / tr(I) and once spun a sphere's
     Laplacian group to 1.7e14 m/s (bench/cut_soak.py --seed 2, stroke 201); it changes the
     inverse of any other inertia by about eps."""
     shift = INERTIA_REGULARISATION * (i00 + i11 + i22)
-    i00 += shift
-    i11 += shift
-    i22 += shift
+    return inverse_symmetric3(i00 + shift, i01, i02, i11 + shift, i12, i22 + shift)
+
+
+@njit(cache=True)
+def inverse_symmetric3(i00, i01, i02, i11, i12, i22):
+    """The six entries ``(00, 01, 02, 11, 12, 22)`` of ``I^-1`` for a symmetric 3x3 ``I`` (an
+    inertia tensor); zeros when ``I`` is singular."""
     c00 = i11 * i22 - i12 * i12
     c01 = i02 * i12 - i01 * i22
     c02 = i01 * i12 - i02 * i11

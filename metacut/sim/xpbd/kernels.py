@@ -29,7 +29,7 @@ from metacut.sim.xpbd.constraints import (
     closest_on_segment,
     determinant9,
     extract_rotation,
-    inverse_symmetric3,
+    inverse_inertia,
     solve_symmetric3,
     xpbd_delta_lambda,
 )
@@ -359,7 +359,7 @@ def _laplacian_frame(x, masses, centre_points, neighbor_offsets, neighbor_indice
     yy = syy - total * cy * cy
     yz = syz - total * cy * cz
     zz = szz - total * cz * cz
-    a00, a01, a02, a11, a12, a22 = inverse_symmetric3(yy + zz, -xy, -xz, xx + zz, -yz, xx + yy)
+    a00, a01, a02, a11, a12, a22 = inverse_inertia(yy + zz, -xy, -xz, xx + zz, -yz, xx + yy)
     frames[slot, 6] = a00
     frames[slot, 7] = a01
     frames[slot, 8] = a02
