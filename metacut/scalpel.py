@@ -9,18 +9,20 @@ the cut organ, which the simulation then continues with.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Iterator
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from metacut.errors import SimulationError
 from metacut.model.body import BodyModel
+from metacut.model.state import BodyState
 from metacut.sim.cutting.cutter import BLADE_SEGMENTS, Cutter
 from metacut.sim.cutting.finish import finish_stages, split_crossed
 from metacut.sim.cutting.node_region import COUPLING_SLOTS, NodeRegion
-from metacut.sim.cutting.region_checkpoint import checkpoint, restore
+from metacut.sim.cutting.region_checkpoint import RegionCheckpoint, checkpoint, restore
 
 if TYPE_CHECKING:
     from metacut.simulation import Scalpel, Simulation
@@ -270,8 +272,53 @@ def end_stroke_stages(sim: Simulation, stroke: Stroke) -> Iterator[None]:
     sim.solver.refresh()
     cutter.stroke += 1
     yield from sim._continue_stages(finished, region)
-    if not np.isfinite(sim.state.point_positions).all():
-        raise SimulationError("the cut organ's new state is not finite")
+
+
+@dataclass(frozen=True, eq=False)
+class FinishUndo:
+    """The simulation as it was when a stroke's blade lifted, so that a finish that fails (in
+    any stage, the swap and its settle included) leaves it so, with the stroke still open.
+
+    The finish replaces the attributes of the simulation, its control, tools, pins and loads
+    (it never writes into their arrays), so shallow copies of those keep them; it edits the
+    stroke's region and model in place (a region checkpoint keeps those), and the frames
+    stepped while it runs over them move the state (a copy keeps it)."""
+
+    stroke: Stroke
+    attributes: list[tuple[object, dict[str, object]]]
+    state: BodyState
+    region: RegionCheckpoint
+
+
+def finish_undo(sim: Simulation, stroke: Stroke) -> FinishUndo:
+    """Take what :func:`undo_finish` puts back, before ``stroke``'s finish starts."""
+    owners = [sim, sim.control, stroke.cutter, *sim.tools, *sim.pins, *sim.loads]
+    return FinishUndo(
+        stroke=stroke,
+        attributes=[(owner, _shallow(vars(owner))) for owner in owners],
+        state=copy.deepcopy(sim.state),
+        region=checkpoint(stroke.region),
+    )
+
+
+def undo_finish(sim: Simulation, undo: FinishUndo) -> None:
+    """Put the simulation back as it was at ``undo``'s lift: its stroke running again (the
+    scalpel pressed), its region, model, state, frame count and instruments as they were."""
+    for owner, attributes in undo.attributes:
+        vars(owner).clear()
+        vars(owner).update(_shallow(attributes))
+    sim.state = copy.deepcopy(undo.state)
+    restore(undo.stroke.region, undo.region)
+    sim.solver.refresh()
+    undo.stroke.scalpel._pressed = True
+
+
+def _shallow(attributes: dict[str, object]) -> dict[str, object]:
+    """A copy of ``attributes`` whose lists and dicts are copies too (appended to in place)."""
+    return {
+        name: value.copy() if isinstance(value, list | dict) else value
+        for name, value in attributes.items()
+    }
 
 
 def renew_if_full(sim: Simulation, stroke: Stroke) -> bool:

@@ -27,11 +27,14 @@ from metacut.model.pin_hold import Hold, attachment_compliances, points_hold, re
 from metacut.model.state import BodyState, rest_state
 from metacut.scalpel import (
     TOUGHNESS,
+    FinishUndo,
     Stroke,
     begin_stroke,
     blade_polyline,
     end_stroke_stages,
+    finish_undo,
     renew_if_full,
+    undo_finish,
     warm_up_cutting,
 )
 from metacut.sim.cutting.cutter import Cutter
@@ -381,7 +384,7 @@ class Simulation:
         self._cutter: Cutter | None = None
         self._stroke: Stroke | None = None
         # a stroke whose finish lift(wait=False) handed to the coming frames, and its stages
-        self._finishing: tuple[Stroke, Iterator[None]] | None = None
+        self._finishing: tuple[Stroke, Iterator[None], FinishUndo] | None = None
         self._surface_query: SurfaceQuery | None = None
         self.stroke_seconds: list[float] = []
         self.stroke_peak_nodes: list[int] = []
@@ -797,11 +800,12 @@ class Simulation:
         stroke = self._stroke
         if stroke is None or stroke.scalpel is not scalpel:
             return
+        undo = finish_undo(self, stroke)
         self._stroke = None
         self.stroke_peak_nodes.append(stroke.peak_nodes)
         self.state.tool_forces[scalpel.index] = 0.0
         stages = end_stroke_stages(self, stroke)
-        self._finishing = (stroke, stages)
+        self._finishing = (stroke, stages, undo)
         self.stroke_seconds.append(0.0)
         if wait:
             self._settle()
@@ -815,16 +819,31 @@ class Simulation:
         return self._finishing is not None
 
     def _finish_stage(self) -> None:
-        """Run the next stage of the pending finish (its seconds add to the stroke's)."""
+        """Run the next stage of the pending finish (its seconds add to the stroke's).
+
+        Raises:
+            SimulationError: the stage failed (its cause chained); the simulation is back as
+                it was when the blade lifted, the stroke still open.
+        """
         if self._finishing is None:
             return
+        stroke, stages, undo = self._finishing
+        seconds = self.stroke_seconds  # an undo puts back the list of before the lift
         start = time.perf_counter()
         try:
-            next(self._finishing[1])
+            next(stages)
         except StopIteration:
             self._finishing = None
+        except Exception as error:
+            undo_finish(self, undo)
+            raise SimulationError(
+                f"finishing stroke {stroke.number} failed ({type(error).__name__}: {error}); "
+                "the simulation is back as it was when the blade lifted, with the stroke still "
+                "open and the scalpel pressed (frames stepped since are undone). Lift it again "
+                "to retry the finish, or move the blade on"
+            ) from error
         finally:
-            self.stroke_seconds[-1] += time.perf_counter() - start
+            seconds[-1] += time.perf_counter() - start
 
     def _settle(self) -> None:
         """Complete a pending finish now."""
@@ -913,7 +932,17 @@ class Simulation:
                 load.points = points.astype(np.int64)
                 load.matrices = (masses / masses.sum())[:, None, None] * np.eye(3)
         self._rebuild_loads()
+        before = state.point_positions.copy()
         self.solver.settle(state, self.control, self.frame_dt, SETTLE_FRAMES)
+        problem = self._check()
+        moved = np.linalg.norm(state.point_positions - before, axis=1).max(initial=0.0)
+        size = float(np.ptp(self.model.point_rest_positions, axis=0).max())
+        if problem is None and not moved <= size:
+            problem = f"a point moved {moved:.3g} m, more than the organ's size ({size:.3g} m)"
+        if problem is not None:
+            # the settle of stroke 291 of bench/cut_soak.py once left every point near 1e41 m
+            # at small speeds, caught only a frame later
+            raise SimulationError(f"the cut organ did not settle: {problem}")
         self._skin()
 
     def _rebind_vertices(self, organ: Organ, vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -3,15 +3,19 @@ blade, mass moved exactly, every link the swept surface crosses removed."""
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
 import metacut as mc
+from metacut import scalpel as scalpel_module
 from metacut.scalpel import Stroke
 from metacut.sim.cutting import node_region
 from metacut.sim.cutting.cutter import Cutter
 from metacut.sim.cutting.node_region import COUPLING_SLOTS
 from metacut.sim.cutting.pieces import body_pieces
+from metacut.sim.xpbd.solver_xpbd import SolverXPBD
 
 
 @pytest.fixture(scope="module")
@@ -184,3 +188,94 @@ def test_a_failed_cut_frame_keeps_the_last_good_state_and_the_cut_goes_on(
     mass = organ.sphere_masses.sum()
     assert abs(failing.model.point_masses.sum() - mass) <= 1e-12 * mass
     np.testing.assert_array_equal(failing.state.point_positions, plain.state.point_positions)
+
+
+def _cut_halfway(organ: mc.Organ) -> tuple[mc.Simulation, mc.Scalpel]:
+    sim, scalpel, path = _cutting_sim(organ)
+    for tip in path[:8]:
+        scalpel.move_to(tip)
+        sim.step()
+    return sim, scalpel
+
+
+def _cut_organ_arrays(sim: mc.Simulation) -> dict[str, np.ndarray]:
+    organ = sim.organ
+    return {
+        "centres": organ.sphere_centers,
+        "radii": organ.sphere_radii,
+        "masses": organ.sphere_masses,
+        "links": organ.link_pairs,
+        "skin": organ.skin_sphere_indices,
+        "positions": sim.state.point_positions,
+        "velocities": sim.state.point_velocities,
+    }
+
+
+def _assert_back_at_the_lift(sim: mc.Simulation, scalpel: mc.Scalpel, lifted: dict) -> None:
+    assert sim._stroke is not None and scalpel.is_pressed and not sim.finishing
+    assert sim.frame == lifted["frame"] and sim.state.time == lifted["time"]
+    now = _cut_arrays(sim)
+    for name, value in lifted["arrays"].items():
+        np.testing.assert_array_equal(now[name], value, err_msg=name)
+
+
+def test_a_finish_whose_settle_diverges_leaves_the_stroke_as_it_was_at_the_lift(
+    organ: mc.Organ, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The swap's settle sending every point to 1e41 m (as stroke 291 of the soak once did):
+    lift() raises, and the simulation is back at the lift, the stroke still open; lifting
+    again finishes it as an unfailed run does, array for array."""
+    plain, plain_scalpel = _cut_halfway(organ)
+    failing, failing_scalpel = _cut_halfway(organ)
+    lifted = {"frame": failing.frame, "time": failing.state.time, "arrays": _cut_arrays(failing)}
+    settle = SolverXPBD.settle
+
+    def diverge(self, state, *args) -> None:
+        settle(self, state, *args)
+        state.point_positions *= 1e41
+
+    monkeypatch.setattr(SolverXPBD, "settle", diverge)
+    with pytest.raises(mc.SimulationError, match=r"did not settle.*back as it was when the"):
+        failing_scalpel.lift()
+    monkeypatch.undo()
+    _assert_back_at_the_lift(failing, failing_scalpel, lifted)
+    failing_scalpel.lift()
+    plain_scalpel.lift()
+    assert failing.stroke_seconds and len(failing.stroke_seconds) == len(plain.stroke_seconds)
+    expected, result = _cut_organ_arrays(plain), _cut_organ_arrays(failing)
+    for name, value in expected.items():
+        np.testing.assert_array_equal(result[name], value, err_msg=name)
+
+
+def test_a_finish_failing_over_frames_undoes_them_and_can_be_done_again(
+    organ: mc.Organ, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A finish handed to the coming frames (lift(wait=False)) failing in its third stage, after
+    the crossed spheres went to nodes and lumps gave their mass away: the frames stepped since
+    the lift are undone with the finish, and the finish done again gives the cut organ of an
+    unfailed run."""
+    plain, plain_scalpel = _cut_halfway(organ)
+    failing, failing_scalpel = _cut_halfway(organ)
+    lifted = {"frame": failing.frame, "time": failing.state.time, "arrays": _cut_arrays(failing)}
+    stages = scalpel_module.finish_stages
+
+    def fail_later(*args):
+        yield from itertools.islice(stages(*args), 2)
+        raise RuntimeError("injected")
+
+    monkeypatch.setattr(scalpel_module, "finish_stages", fail_later)
+    failing_scalpel.lift(wait=False)
+    stepped = 0
+    with pytest.raises(mc.SimulationError, match=r"injected.*frames stepped since are undone"):
+        for _ in range(10):
+            failing.step()
+            stepped += 1
+    assert stepped >= 1  # the nodes moved on between the stages
+    monkeypatch.undo()
+    _assert_back_at_the_lift(failing, failing_scalpel, lifted)
+    assert failing.model.point_masses.sum() == lifted["arrays"]["masses"].sum()
+    failing_scalpel.lift()
+    plain_scalpel.lift()
+    expected, result = _cut_organ_arrays(plain), _cut_organ_arrays(failing)
+    for name, value in expected.items():
+        np.testing.assert_array_equal(result[name], value, err_msg=name)

@@ -1,5 +1,5 @@
-"""The last good state of a stroke's node region, so that a per-frame edit that fails leaves
-the body as it was before that frame (docs/cutting.md, "Two tiers").
+"""The last good state of a stroke's node region, so that a per-frame edit, or a finish, that
+fails leaves the body as it was before it (docs/cutting.md, "Two tiers").
 
 A checkpoint copies what one frame's edits can change: the live prefix of the node slots, of
 the node points and of the link slots (slots fill in order, so nothing after the prefix is in
@@ -30,7 +30,15 @@ _SLOT_ARRAYS = (
 )
 
 #: Region arrays copied whole (per sphere, per lattice site, per link, per cluster entry).
-_WHOLE_ARRAYS = ("site_nodes", "taken", "dead", "crossed", "link_cut", "cluster_excluded")
+_WHOLE_ARRAYS = (
+    "site_nodes",
+    "taken",
+    "dead",
+    "crossed",
+    "link_cut",
+    "cluster_excluded",
+    "radius_scales",
+)
 
 #: Model arrays indexed by point: copied up to the points in use.
 _POINT_ARRAYS = ("point_masses", "point_rest_positions", "point_radii")
