@@ -412,3 +412,37 @@ def test_a_stroke_never_joins_two_pieces_that_touch_in_rest(box: mc.Organ) -> No
     assert abs(sim.model.point_masses.sum() - mass) <= 1e-12 * mass
     sim.step(30)
     assert float(np.linalg.norm(sim.state.point_velocities, axis=1).max()) < 0.1
+
+
+def test_each_piece_keeps_its_own_volume(box: mc.Organ) -> None:
+    """Two pieces touching in rest; one squeezed to 0.95 of its size, the other at rest: the
+    volume term restores the squeezed piece's volume and leaves the other alone (with one
+    term over both, the piece at rest swelled to make up the other's loss)."""
+    organ = _split_without_a_cut(box, 0.5 * LENGTH)
+    sim = mc.Simulation(organ, gravity=(0.0, 0.0, 0.0))
+    left = np.isin(
+        sim.model.point_spheres, np.flatnonzero(organ.sphere_centers[:, 0] < 0.5 * LENGTH)
+    )
+    x = sim.state.point_positions
+    centre = x[left].mean(axis=0)
+    x[left] = centre + 0.95 * (x[left] - centre)
+    rest_right = x[~left].copy()
+    solver = sim.solver
+    model = sim.model
+    shells = model.point_shells[model.sphere_centre_points]
+    squeezed_shell = shells[organ.sphere_centers[:, 0] < 0.5 * LENGTH][0]
+    assert len(np.unique(shells)) == 2
+
+    def volume_change(positions: np.ndarray) -> np.ndarray:
+        """Each shell's sum of V_i (det F_i - det F_i0), m^3."""
+        owner = np.repeat(np.arange(model.sphere_count), np.diff(model.cluster_offsets))
+        terms = positions[model.cluster_points][:, :, None] * model.cluster_shape[:, None, :]
+        gradients = np.zeros((model.sphere_count, 3, 3))
+        np.add.at(gradients, owner, terms)
+        change = np.linalg.det(gradients) - solver._rest_dets
+        return np.bincount(shells, model.cluster_volumes * change)
+
+    squeezed = volume_change(x)[squeezed_shell]
+    sim.step(3)
+    assert np.abs(sim.state.point_positions[~left] - rest_right).max() < 1e-12
+    assert abs(volume_change(sim.state.point_positions)[squeezed_shell]) < 0.7 * abs(squeezed)

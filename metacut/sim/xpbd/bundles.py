@@ -210,8 +210,10 @@ class WorkArrays(NamedTuple):
     lam_volumes: np.ndarray
     #: (S, 3) float64.
     lam_laplacian: np.ndarray
-    #: (1,) float64.
-    lam_global: np.ndarray
+    #: (shells,) float64: each shell's volume multiplier.
+    lam_shell_volumes: np.ndarray
+    #: (shells, 4) float64 scratch of ``solve_shell_volumes``.
+    shell_volume_sums: np.ndarray
     #: (K, 3) float64.
     lam_pins: np.ndarray
     #: (G, 3) float64.
@@ -260,7 +262,8 @@ class Settings(NamedTuple):
     link_damping: float
     #: 1/s, the rate of the once-per-frame damping toward each shell's rigid motion.
     damping_rate: float
-    #: m^3/Pa, compliance of the global volume constraint; inf when unused.
-    global_compliance: float
+    #: 1/Pa, compliance of each shell's volume constraint per m^3 of the shell (its compliance
+    #: in m^3/Pa is this times the shell's volume); inf when unused.
+    shell_volume_compliance: float
     #: Pan's radius rule (sphere radii follow their neighbourhoods).
     radius_rule: bool

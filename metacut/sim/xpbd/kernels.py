@@ -413,11 +413,17 @@ def solve_cluster_volumes(body, state, work, inv_h2, first, last):
 
 
 @njit(cache=True, **INTERNAL)
-def solve_global_volume(body, state, work, compliance, inv_h2):
-    """One constraint on the summed cluster volume, ``C = sum_i V_i (det F_i - 1)``, with the
-    gradient ``sum_i V_i cof_i D_p`` (P, 3) from :func:`substep_start` and the multiplier
-    ``work.lam_global[0]``. Serial: it runs once per substep, and a parallel loop here cost more
-    compile time than it saved."""
+def solve_shell_volumes(body, state, work, compliance, inv_h2):
+    """One constraint per shell (connected piece) on its summed cluster volume,
+    ``C_s = sum_{i in s} V_i (det F_i - 1)``, of compliance ``compliance sum_{i in s} V_i``,
+    with the gradient ``sum_i V_i cof_i D_p`` (P, 3) from :func:`substep_start` (a cluster's
+    points are all of its sphere's shell) and the multipliers ``work.lam_shell_volumes`` (shells,);
+    ``work.shell_volume_sums`` (shells, 4) holds each shell's C, gradient norm, volume and
+    multiplier increment.
+    One constraint over all pieces let a bad cluster in one move every other (a settle that
+    diverged in one piece took every point to 1e42 m), and let one piece's loss of volume
+    pass for another's gain. Serial: it runs once per substep, and a parallel loop here cost
+    more compile time than it saved."""
     x = state.point_positions
     w = work.w
     cluster_offsets = body.cluster_offsets
@@ -425,21 +431,29 @@ def solve_global_volume(body, state, work, compliance, inv_h2):
     cluster_shape = body.cluster_shape
     rest_dets = body.cluster_rest_dets
     cluster_volumes = body.cluster_volumes
+    point_shells = body.point_shells
+    centre_points = body.sphere_centre_points
     gradient = work.gradient
-    lam = work.lam_global
-    c_value = 0.0
+    lam = work.lam_shell_volumes
+    sums = work.shell_volume_sums
+    sums[:, :] = 0.0
     for i in range(cluster_offsets.shape[0] - 1):
         f00, f01, f02, f10, f11, f12, f20, f21, f22 = cluster_gradient(
             x, cluster_points, cluster_shape, cluster_offsets[i], cluster_offsets[i + 1]
         )
         det = determinant9(f00, f01, f02, f10, f11, f12, f20, f21, f22)
-        c_value += cluster_volumes[i] * (det - rest_dets[i])
-    gradient_norm = 0.0
+        s = point_shells[centre_points[i]]
+        sums[s, 0] += cluster_volumes[i] * (det - rest_dets[i])
+        sums[s, 2] += cluster_volumes[i]
     for p in range(x.shape[0]):
-        gradient_norm += w[p] * (gradient[p, 0] ** 2 + gradient[p, 1] ** 2 + gradient[p, 2] ** 2)
-    dl = xpbd_delta_lambda(c_value, lam[0], gradient_norm, compliance * inv_h2)
-    lam[0] += dl
+        s = point_shells[p]
+        sums[s, 1] += w[p] * (gradient[p, 0] ** 2 + gradient[p, 1] ** 2 + gradient[p, 2] ** 2)
+    for s in range(sums.shape[0]):
+        dl = xpbd_delta_lambda(sums[s, 0], lam[s], sums[s, 1], compliance * sums[s, 2] * inv_h2)
+        lam[s] += dl
+        sums[s, 3] = dl
     for p in range(x.shape[0]):
+        dl = sums[point_shells[p], 3]
         for a in range(3):
             x[p, a] += w[p] * gradient[p, a] * dl
 
@@ -916,7 +930,7 @@ def advance_frame(body, nodes, state, control, work, settings):
             w[pin_points[k]] = 0.0
     force_sum[:, :] = 0.0
     torque_sum[:, :] = 0.0
-    use_global = np.isfinite(settings.global_compliance)
+    use_global = np.isfinite(settings.shell_volume_compliance)
     # Contacts need the table or a probe; graspers only hold points.
     contacts = control.table_on
     for t in range(tool_kinds.shape[0]):
@@ -960,7 +974,7 @@ def advance_frame(body, nodes, state, control, work, settings):
                     x[pin_points[k], a] = pin_targets[k, a]
         work.lam_volumes[:] = 0.0
         work.lam_laplacian[:, :] = 0.0
-        work.lam_global[:] = 0.0
+        work.lam_shell_volumes[:] = 0.0
         work.lam_pins[:, :] = 0.0
         work.lam_grasps[:, :] = 0.0
         work.contact_depths[:] = 0.0
@@ -1005,7 +1019,7 @@ def advance_frame(body, nodes, state, control, work, settings):
                 inv_h2,
             )
             if use_global and iteration == iterations - 1:
-                solve_global_volume(body, state, work, settings.global_compliance, inv_h2)
+                solve_shell_volumes(body, state, work, settings.shell_volume_compliance, inv_h2)
             if contacts:
                 solve_contacts(body, state, control, work)
         if contacts:

@@ -36,7 +36,7 @@ class SolverXPBD:
 
     Per substep: predict; then ``iterations`` Gauss-Seidel sweeps over links, cluster volumes,
     rotation-aware Laplacian coordinates (first sweep), pins and grasps, and contacts; the
-    global volume (last sweep, before its contacts); then friction and velocities. Once per
+    volume of each shell (last sweep, before its contacts); then friction and velocities. Once per
     frame, after the last substep, velocities are damped toward each shell's rigid motion
     (``exp(-damping dt)``). The two halves of the body are swept side by side
     (``metacut.model.body.SOLVER_PARTS``).
@@ -45,8 +45,9 @@ class SolverXPBD:
         model: the body.
         substeps: substeps per frame (stiffness and accuracy improve with more).
         iterations: constraint sweeps per substep.
-        global_volume: keep the total volume with one extra constraint.
-        global_volume_weight: its bulk stiffness as a fraction of the local volume term's.
+        global_volume: keep each shell's (connected piece's) total volume with one extra
+            constraint per shell.
+        global_volume_weight: their bulk stiffness as a fraction of the local volume term's.
     """
 
     def __init__(
@@ -67,10 +68,9 @@ class SolverXPBD:
         finite = np.isfinite(model.volume_compliances)
         if global_volume and finite.any():
             bulk = 1.0 / (model.volume_compliances[finite] * model.cluster_volumes[finite])
-            total = float(model.cluster_volumes.sum())
-            self.global_compliance = 1.0 / (global_volume_weight * float(bulk[0]) / total)
+            self.shell_volume_compliance = 1.0 / (global_volume_weight * float(bulk[0]))
         else:
-            self.global_compliance = np.inf
+            self.shell_volume_compliance = np.inf
         points = model.point_count
         spheres = model.sphere_count
         self._inv_masses = np.zeros(points)
@@ -90,7 +90,8 @@ class SolverXPBD:
             x_prev=np.empty((points, 3)),
             lam_volumes=np.empty(spheres),
             lam_laplacian=np.empty((spheres, 3)),
-            lam_global=np.empty(1),
+            lam_shell_volumes=np.empty(model.shell_count),
+            shell_volume_sums=np.empty((model.shell_count, 4)),
             lam_pins=np.empty((0, 3)),
             lam_grasps=np.empty((0, 3)),
             pin_targets=np.empty((0, 3)),
@@ -286,7 +287,7 @@ class SolverXPBD:
                 iterations=int(self.iterations),
                 link_damping=float(material.link_damping) if damped else 0.0,
                 damping_rate=float(material.damping) if damped else 0.0,
-                global_compliance=float(self.global_compliance),
+                shell_volume_compliance=float(self.shell_volume_compliance),
                 radius_rule=self.radius_rule,
             ),
         )
@@ -339,7 +340,7 @@ class SolverXPBD:
 
     def elastic_energy(self, state: BodyState) -> float:
         """J stored in the body's constraints at ``state``: links ``k (|x_p - x_q| - l)^2 / 2``,
-        cluster volumes and the global volume ``C^2 / (2 alpha)``, and the Laplacian
+        cluster volumes and each shell's volume ``C^2 / (2 alpha)``, and the Laplacian
         coordinates ``|C|^2 / (2 alpha)`` with the state's sphere rotations (the potential
         whose minimum the solver approaches; numpy, not for every frame)."""
         model = self.model
@@ -354,9 +355,11 @@ class SolverXPBD:
         change = np.linalg.det(gradients) - self._rest_dets
         used = np.isfinite(model.volume_compliances)
         energy += 0.5 * float(np.sum(change[used] ** 2 / model.volume_compliances[used]))
-        if np.isfinite(self.global_compliance):
-            total = float(np.sum(model.cluster_volumes * change))
-            energy += 0.5 * total**2 / self.global_compliance
+        if np.isfinite(self.shell_volume_compliance):
+            shells = model.point_shells[model.sphere_centre_points]
+            volumes = np.bincount(shells, model.cluster_volumes, model.shell_count)
+            totals = np.bincount(shells, model.cluster_volumes * change, model.shell_count)
+            energy += 0.5 * float(np.sum(totals**2 / (self.shell_volume_compliance * volumes)))
         centres = x[model.sphere_centre_points]
         counts = np.diff(model.sphere_neighbor_offsets)
         ring = np.repeat(np.arange(model.sphere_count), counts)
