@@ -302,8 +302,8 @@ class Scalpel(Tool):
         Args:
             wait: finish now (the cut organ is in place on return). False hands the finish to
                 the coming frames, a stage each (``Simulation.finishing`` until it is in
-                place), so that no frame stalls for the whole of it; pressing again, a new pin
-                or load, ``pieces()`` or ``reset()`` completes it first.
+                place), so that no frame stalls for the whole of it; pressing again, a new
+                instrument, pin or load, ``pieces()`` or ``reset()`` completes it first.
         """
         if not self._pressed:
             return
@@ -676,6 +676,7 @@ class Simulation:
         length: float,
         friction: float,
     ) -> None:
+        self._settle()  # a pending finish first: undone, it would drop the tool's arrays
         if position is None:
             rest = self.model.point_rest_positions
             top = rest.max(axis=0)

@@ -86,6 +86,15 @@ def test_pressing_during_a_spread_finish_completes_it_first(box: mc.Organ) -> No
     assert len(sim.pieces()) == 2
 
 
+def test_a_new_instrument_during_a_spread_finish_completes_it_first(box: mc.Organ) -> None:
+    sim = mc.Simulation(box, gravity=(0.0, 0.0, 0.0))
+    _through_cut(sim, wait=False)
+    assert sim.finishing
+    grasper = sim.add_grasper()
+    assert not sim.finishing and len(sim.pieces()) == 2
+    assert sim.control.tool_positions.shape == (2, 3) and grasper.index == 1
+
+
 def test_after_the_stroke_the_rest_state_is_stress_free(box: mc.Organ) -> None:
     sim = mc.Simulation(box, gravity=(0.0, 0.0, 0.0))
     _through_cut(sim)
