@@ -303,11 +303,12 @@ def finish_undo(sim: Simulation, stroke: Stroke) -> FinishUndo:
 
 def undo_finish(sim: Simulation, undo: FinishUndo) -> None:
     """Put the simulation back as it was at ``undo``'s lift: its stroke running again (the
-    scalpel pressed), its region, model, state, frame count and instruments as they were."""
+    scalpel pressed), its region, model, state, frame count and instruments as they were
+    (``undo``'s copies themselves: it is used once)."""
     for owner, attributes in undo.attributes:
         vars(owner).clear()
-        vars(owner).update(_shallow(attributes))
-    sim.state = copy.deepcopy(undo.state)
+        vars(owner).update(attributes)
+    sim.state = undo.state
     restore(undo.stroke.region, undo.region)
     sim.solver.refresh()
     undo.stroke.scalpel._pressed = True

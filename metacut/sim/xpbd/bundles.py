@@ -222,7 +222,7 @@ class WorkArrays(NamedTuple):
     pin_targets: np.ndarray
     #: (G, 3) float64, m.
     grasp_targets: np.ndarray
-    #: (P, 3) float64: the global volume gradient.
+    #: (P, 3) float64: the shells' volume gradient (``solve_shell_volumes``).
     gradient: np.ndarray
     #: (P,) int64 contact of each point (tool, TABLE_CONTACT or NO_CONTACT).
     contact_tools: np.ndarray

@@ -198,8 +198,8 @@ def parts_side_by_side(kind, body, state, work, flag, inv_h2, gamma, first):
 
     One loop for the three passes: numba outlines a ``prange`` body into a gufunc that takes
     every array of the bundles it sees as a parameter, about 2 s of cold compile per loop.
-    ``flag`` is the pass's switch: ``use_global`` for SUBSTEP_START, ``laplacian`` for SWEEP
-    (which also reads ``inv_h2``, ``gamma`` and ``first``), ``bulge`` for SPHERE_FRAMES. The
+    ``flag`` is the pass's switch: ``use_shell_volumes`` for SUBSTEP_START, ``laplacian`` for
+    SWEEP (which also reads ``inv_h2``, ``gamma`` and ``first``), ``bulge`` for SPHERE_FRAMES. The
     other passes give ``flag`` again for ``first``: every call must pass the same types, and a
     literal ``False`` would type (and compile) the loop a second time. Bundles are read in the
     functions the loop calls, never indexed in the loop itself (numba#7135: writes there can
@@ -234,33 +234,36 @@ def _part_pass(kind, body, state, work, flag, inv_h2, gamma, first, part):
 
 
 @njit(cache=True, **INTERNAL)
-def substep_start(body, state, work, use_global):
+def substep_start(body, state, work, use_shell_volumes):
     """The gradients the sweeps of a substep share, from the positions at its start
     (``work.x_prev``).
 
     Per cluster: ``cof(F)`` (S, 9) and ``sum_p w_p |cof D_p|^2`` (S,) for the volume
     constraints; the Laplacian group's frame (S, 12): the start Laplacian ``c_m - mean_j c_j``,
     the group's centre of mass and its inverse inertia (six entries) about it; and, when
-    ``use_global``, the global volume gradient ``sum_i V_i cof_i D_p`` (P, 3). Start gradients
-    keep angular momentum exactly (like the links' start directions) and save a pass per sweep.
+    ``use_shell_volumes``, the shells' volume gradient ``sum_i V_i cof_i D_p`` (P, 3). Start
+    gradients keep angular momentum exactly (like the links' start directions) and save a pass
+    per sweep.
     The parts run side by side (each scatters into its own points), then the clusters between.
     The per-cluster rows (here, and the multipliers of the sweeps) are indexed by the cluster's
     place ``k`` in ``cluster_order``, not by its sphere, so each part's rows are contiguous and
     the two threads never write the same cache line (indexed by sphere, a frame took about 3 % longer).
     """
     work.gradient[:, :] = 0.0
-    parts_side_by_side(PartPass.SUBSTEP_START, body, state, work, use_global, 0.0, 0.0, use_global)
+    parts_side_by_side(
+        PartPass.SUBSTEP_START, body, state, work, use_shell_volumes, 0.0, 0.0, use_shell_volumes
+    )
     _substep_start_group(
         body,
         work,
-        use_global,
+        use_shell_volumes,
         body.cluster_part_offsets[SOLVER_PARTS],
         body.cluster_part_offsets[SOLVER_PARTS + 1],
     )
 
 
 @njit(cache=True, **INTERNAL)
-def _substep_start_group(body, work, use_global, first, last):
+def _substep_start_group(body, work, use_shell_volumes, first, last):
     x_start = work.x_prev
     w = work.w
     cluster_offsets = body.cluster_offsets
@@ -293,7 +296,7 @@ def _substep_start_group(body, work, use_global, first, last):
             g1 = c10 * d0 + c11 * d1 + c12 * d2
             g2 = c20 * d0 + c21 * d1 + c22 * d2
             total += w[p] * (g0 * g0 + g1 * g1 + g2 * g2)
-            if use_global:
+            if use_shell_volumes:
                 gradient[p, 0] += volume * g0
                 gradient[p, 1] += volume * g1
                 gradient[p, 2] += volume * g2
@@ -930,7 +933,7 @@ def advance_frame(body, nodes, state, control, work, settings):
             w[pin_points[k]] = 0.0
     force_sum[:, :] = 0.0
     torque_sum[:, :] = 0.0
-    use_global = np.isfinite(settings.shell_volume_compliance)
+    use_shell_volumes = np.isfinite(settings.shell_volume_compliance)
     # Contacts need the table or a probe; graspers only hold points.
     contacts = control.table_on
     for t in range(tool_kinds.shape[0]):
@@ -979,7 +982,7 @@ def advance_frame(body, nodes, state, control, work, settings):
         work.lam_grasps[:, :] = 0.0
         work.contact_depths[:] = 0.0
         work.contact_tools[:] = NO_CONTACT
-        substep_start(body, state, work, use_global)
+        substep_start(body, state, work, use_shell_volumes)
         if has_nodes:
             nodes.multipliers[:, :] = 0.0
             nodes.residual_multipliers[:, :, :] = 0.0
@@ -1018,7 +1021,7 @@ def advance_frame(body, nodes, state, control, work, settings):
                 work.lam_grasps,
                 inv_h2,
             )
-            if use_global and iteration == iterations - 1:
+            if use_shell_volumes and iteration == iterations - 1:
                 solve_shell_volumes(body, state, work, settings.shell_volume_compliance, inv_h2)
             if contacts:
                 solve_contacts(body, state, control, work)
