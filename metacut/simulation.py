@@ -40,7 +40,7 @@ from metacut.scalpel import (
 from metacut.sim.cutting.cutter import Cutter
 from metacut.sim.cutting.finish import Finished, cut_link_mask, finished_points
 from metacut.sim.cutting.node_region import NodeRegion
-from metacut.sim.cutting.pieces import Piece, body_pieces
+from metacut.sim.cutting.pieces import Piece, body_pieces, with_surfaces
 from metacut.sim.skinning import (
     eval_skin,
     locality_order,
@@ -968,9 +968,17 @@ class Simulation:
         self._settle()
         stroke = self._stroke
         if stroke is None:
-            return body_pieces(self._free_model)
-        region = stroke.region
-        return body_pieces(self._free_model, region.node_points, region.neighbors)
+            pieces = body_pieces(self._free_model)
+        else:
+            region = stroke.region
+            pieces = body_pieces(self._free_model, region.node_points, region.neighbors)
+        return with_surfaces(
+            pieces,
+            self.organ.surface,
+            self.state.surface_vertices,
+            self.organ.skin_sphere_indices,
+            self.organ.skin_weights,
+        )
 
     # -- stepping -------------------------------------------------------------------------
 
@@ -1149,6 +1157,20 @@ class Simulation:
     def surface_faces(self) -> np.ndarray:
         """(F, 3) int64 triangles of the surface."""
         return self._faces
+
+    def surface_face_materials(self) -> np.ndarray:
+        """(F,) int64 material of each face: ``CAPSULE`` (0, the organ's skin) or ``CUT_FACE``
+        (1, made by a cut); see ``metacut.io.surface_mesh``."""
+        return self.organ.surface.materials()
+
+    def surface_corner_uvs(self) -> np.ndarray | None:
+        """(F, 3, 2) float64 UV per face corner (capsule faces into the organ's texture, cut
+        faces into :meth:`surface_textures`' second image), or None."""
+        return self.organ.surface.corner_uvs
+
+    def surface_textures(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The capsule image and the cut faces' image ((H, W, 3) uint8 each, or None)."""
+        return self.organ.surface.texture, self.organ.surface.cut_texture
 
     def sphere_centers(self) -> np.ndarray:
         """(S, 3) float64 sphere centres, m."""

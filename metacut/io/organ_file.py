@@ -27,7 +27,7 @@ import numpy as np
 from metacut.errors import OrganFileError
 
 FORMAT_NAME = "metacut-organ"
-FORMAT_VERSION = 3
+FORMAT_VERSION = 4
 
 HEADER_MEMBER = "header.json"
 NPY_SUFFIX = ".npy"

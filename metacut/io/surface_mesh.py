@@ -28,6 +28,12 @@ SUPPORTED_FORMATS = {".obj": "obj", ".ply": "ply", ".stl": "stl", ".off": "off"}
 UNIT_SCALES = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 """Metres per file unit for each accepted ``units`` name."""
 
+CAPSULE = 0
+"""``SurfaceMesh.face_materials`` value of the organ's own skin (its texture)."""
+
+CUT_FACE = 1
+"""``SurfaceMesh.face_materials`` value of a face a cut made (the interior-tissue texture)."""
+
 # OBJ: one part per material; materials are left to ``_texture_reference`` (trimesh would put a
 # placeholder image where the .mtl is missing). Not ``maintain_order``: it merges seam UVs.
 _READER_OPTIONS = {"obj": {"skip_materials": True, "group_material": False}}
@@ -47,6 +53,11 @@ class SurfaceMesh:
         texture: (H, W, 3) or (H, W, 4) uint8 colour image (row 0 is the top), or None.
         name: short name for messages and exports (the file stem, or "default").
         notes: what loading changed (welding, orientation fix, repairs), one sentence each.
+        face_materials: (F,) int64 material of each face, ``CAPSULE`` (the organ's own skin,
+            UVs into ``texture``) or ``CUT_FACE`` (a face a scalpel made, UVs into
+            ``cut_texture``); None means every face is capsule.
+        cut_texture: (H, W, 3) uint8 interior-tissue image the cut faces' UVs point into, or
+            None while there is no cut face.
     """
 
     vertices: np.ndarray
@@ -55,6 +66,8 @@ class SurfaceMesh:
     texture: np.ndarray | None = None
     name: str = "organ"
     notes: tuple[str, ...] = field(default_factory=tuple)
+    face_materials: np.ndarray | None = None
+    cut_texture: np.ndarray | None = None
 
     @property
     def vertex_count(self) -> int:
@@ -72,6 +85,12 @@ class SurfaceMesh:
     def bbox_diagonal(self) -> float:
         """Length of the axis-aligned bounding box diagonal, m."""
         return float(np.linalg.norm(self.vertices.max(axis=0) - self.vertices.min(axis=0)))
+
+    def materials(self) -> np.ndarray:
+        """(F,) int64 material of each face (``CAPSULE`` everywhere for an uncut organ)."""
+        if self.face_materials is None:
+            return np.full(self.face_count, CAPSULE, dtype=np.int64)
+        return self.face_materials
 
     def face_areas(self) -> np.ndarray:
         """(F,) float64, m^2."""

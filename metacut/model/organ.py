@@ -184,6 +184,8 @@ def load_organ(path: str | os.PathLike) -> Organ:
         corner_uvs=arrays.get("surface_corner_uvs"),
         texture=arrays.get("surface_texture"),
         name=str(header.get("name", Path(path).stem)),
+        face_materials=arrays.get("surface_face_materials"),
+        cut_texture=arrays.get("surface_cut_texture"),
     )
     try:
         return Organ(
@@ -223,6 +225,10 @@ def _arrays(organ: Organ) -> dict[str, np.ndarray]:
         arrays["surface_corner_uvs"] = organ.surface.corner_uvs
     if organ.surface.texture is not None:
         arrays["surface_texture"] = organ.surface.texture
+    if organ.surface.face_materials is not None:
+        arrays["surface_face_materials"] = organ.surface.face_materials
+    if organ.surface.cut_texture is not None:
+        arrays["surface_cut_texture"] = organ.surface.cut_texture
     arrays.update({name: getattr(organ, name) for name in ORGAN_ARRAYS})
     if len(organ.cut_triangles):
         arrays["cut_triangles"] = organ.cut_triangles
@@ -258,6 +264,13 @@ def _shape_problems(organ: Organ) -> list[str]:
         problems.append(f"skin arrays {indices.shape}/{weights.shape} do not match {v} vertices")
     elif indices.size and (indices.min() < 0 or indices.max() >= s):
         problems.append("skin_sphere_indices out of range")
+    materials = organ.surface.face_materials
+    faces = organ.surface.faces.shape[0]
+    if materials is not None and (materials.shape != (faces,) or materials.dtype != np.int64):
+        problems.append(
+            f"surface_face_materials is {materials.dtype} {materials.shape}, "
+            f"expected int64 ({faces},)"
+        )
     if organ.link_pairs.size and (organ.link_pairs.min() < 0 or organ.link_pairs.max() >= s):
         problems.append("link_pairs out of range")
     diagonals = organ.link_diagonals
