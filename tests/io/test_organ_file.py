@@ -126,7 +126,7 @@ def test_header_json_layout(organ_path: Path) -> None:
 
     assert text == json.dumps(header, sort_keys=True, indent=2, ensure_ascii=False) + "\n"
     assert header["format"] == FORMAT_NAME == "metacut-organ"
-    assert header["format_version"] == FORMAT_VERSION == 3
+    assert header["format_version"] == FORMAT_VERSION == 4
     assert header["arrays"]["sphere_centers"] == {"dtype": "<f8", "shape": [5, 3]}
     assert header["arrays"]["big_endian"] == {"dtype": ">f4", "shape": [4]}
     assert header["arrays"]["scalar"] == {"dtype": "<f8", "shape": []}
