@@ -1,0 +1,983 @@
+"""Cutting a closed surface along a blade's swept surface, in rest coordinates: the skin opened
+along the intersection curve, and cut faces that close every side (docs/cutting.md, "The cut
+surface"; the reference algorithms, section 6).
+
+The sweep of one stroke is the ruled surface between the blade's rest polylines, one per frame,
+``(N + 1, B + 1, 3)``: quad ``(f, b)`` is split into the triangles ``(f, b), (f, b + 1),
+(f + 1, b + 1)`` and ``(f, b), (f + 1, b + 1), (f + 1, b)``, as ``SweptSurface.append_ribbon``
+splits it, with the normal ``~ blade x motion`` (the *front*). Its own 2-D parameters are
+``u`` = distance along the blade's path (the mean over the blade's samples) and ``v`` = distance
+along the blade, both in metres; each sweep triangle maps affinely between them and rest space.
+
+1. *Push.* Surface vertices within ``push`` of the sweep move along its normal to ``push`` from
+   it, on their own side, so no vertex lies on the sweep and no crossing lies near a corner
+   (no sliver, no degenerate crossing).
+2. *Crossings.* Surface edges crossing sweep triangles give *edge points*, sweep edges crossing
+   surface triangles *sweep points* (the curve's kinks and, on the sweep's boundary, its ends),
+   both by the swept surface's watertight crossing rule. Each surface triangle and sweep
+   triangle that meet share exactly two such points: one segment of the intersection curve.
+3. *Skin.* Each crossed surface triangle is triangulated again (pythoncdt, in its barycentric
+   coordinates, where its edges are exact lines) with its points and segments as constraints.
+   Around each curve point the faces are split into sectors by the curve's edges, and each
+   sector gets its own copy of the point: the lips, one per side.
+4. *Cut faces.* The sweep's part inside the surface is triangulated in ``(u, v)`` (pythoncdt)
+   with the curve segments and the sweep's boundary as constraints, plus interior points on a
+   grid of ``spacing`` (none nearer than half of it to a constraint). Regions between
+   constraints are kept where their triangles' centres lie inside the surface. Two copies,
+   one per side with opposite winding, are welded to that side's lip copies; on the sweep's
+   boundary inside the surface (the crack front of a partial incision) both copies share their
+   vertices, so the wound is a closed slit.
+
+The result is closed and consistently oriented wherever the input was and the sweep does not
+cross itself: every side of a through-cut is a closed 2-manifold.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import pythoncdt as cdt
+from numba import njit
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from metacut.errors import SimulationError
+from metacut.geometry.surface_query import SurfaceQuery
+from metacut.geometry.swept_surface import segment_crosses_triangle
+from metacut.io.surface_mesh import CUT_FACE
+
+#: Push distance (module docstring, step 1), as a fraction of the median surface edge.
+PUSH_FRACTION = 0.1
+
+#: The sweep is moved by this fraction of its size (random, seeded) to get past a degenerate
+#: crossing, up to ``JITTER_ATTEMPTS`` times.
+JITTER = 1e-7
+JITTER_ATTEMPTS = 3
+
+#: Points closer than this (m, in rest or in sweep parameters) are one point.
+MERGE_DISTANCE = 1e-10
+
+
+class SurfaceCutError(SimulationError):
+    """The surface could not be cut consistently (a degenerate crossing)."""
+
+
+class SurfaceCut(NamedTuple):
+    """A surface cut by one stroke's sweep.
+
+    Attributes:
+        vertices: (V', 3) float64 rest positions, m: the input's (pushed ones moved), then the
+            curve points' copies, then the cut faces' vertices.
+        faces: (F', 3) int64, counter-clockwise seen from outside.
+        face_materials: (F',) int64: the input's for skin faces, ``CUT_FACE`` for new ones.
+        corner_uvs: (F', 3, 2) float64: the input's UVs (interpolated on split faces); on the
+            new cut faces, their sweep parameters (m), which :func:`cut_faces_uvs` replaces.
+        vertex_sources: (V',) int64 the input vertex each vertex is (-1 for new ones).
+        moved: (V,) bool input vertices the push moved.
+        new_cut_faces: (C,) int64 indices (into ``faces``) of this stroke's cut faces.
+        rim_vertices: (R,) int64 the curve points' copies (on the lips).
+        rim_params: (R, 2) float64 their sweep parameters, m.
+        rim_uvs: (R, 2) float64 their UVs on the face they split, and
+        rim_materials: (R,) int64 that face's material.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    face_materials: np.ndarray
+    corner_uvs: np.ndarray
+    vertex_sources: np.ndarray
+    moved: np.ndarray
+    new_cut_faces: np.ndarray
+    rim_vertices: np.ndarray
+    rim_params: np.ndarray
+    rim_uvs: np.ndarray
+    rim_materials: np.ndarray
+
+
+class SweepGrid(NamedTuple):
+    """One stroke's sweep as triangles with their 2-D parameters."""
+
+    triangles: np.ndarray
+    """(T, 3, 3) float64 rest triangles, m (degenerate ones included, never crossed)."""
+    params: np.ndarray
+    """(T, 3, 2) float64 the (u, v) of each corner, m."""
+    edges: np.ndarray
+    """(T, 3) int64 the sweep edge opposite... each triangle's edges (corner k to k + 1)."""
+    edge_params: np.ndarray
+    """(G, 2, 2) float64 the (u, v) of each edge's two ends."""
+    edge_points: np.ndarray
+    """(G, 2, 3) float64 rest positions of each edge's two ends, m."""
+    boundary: np.ndarray
+    """(G,) bool edges on the sweep's boundary (first and last polyline, tip and base path)."""
+    u: np.ndarray
+    """(N + 1,) float64 u of each polyline, m."""
+    v: np.ndarray
+    """(B + 1,) float64 v of each blade sample, m."""
+    polylines: np.ndarray
+    """(N + 1, B + 1, 3) the rest polylines (consecutive equal ones dropped), m."""
+
+
+def sweep_grid(polylines: np.ndarray) -> SweepGrid:
+    """The triangles, parameters and edges of the sweep between ``polylines`` ((N + 1, B + 1, 3)
+    rest blade samples per frame, m); a polyline equal to the one before it is dropped."""
+    polylines = np.asarray(polylines, dtype=np.float64)
+    keep = np.ones(len(polylines), dtype=bool)
+    keep[1:] = np.any(polylines[1:] != polylines[:-1], axis=(1, 2))
+    p = polylines[keep]
+    rows, cols = p.shape[0], p.shape[1]
+    if rows < 2 or cols < 2:
+        raise SurfaceCutError("a sweep needs two different blade polylines of two samples")
+    step = np.linalg.norm(np.diff(p, axis=0), axis=2).mean(axis=1)
+    u = np.concatenate([[0.0], np.cumsum(step)])
+    v = np.linalg.norm(np.diff(p, axis=1), axis=2).mean(axis=0)
+    v = np.concatenate([[0.0], np.cumsum(v)])
+    f, b = np.meshgrid(np.arange(rows - 1), np.arange(cols - 1), indexing="ij")
+    f, b = f.ravel(), b.ravel()
+    # corners of triangle A (f,b),(f,b+1),(f+1,b+1) and B (f,b),(f+1,b+1),(f+1,b)
+    fa = np.stack([f, f, f + 1], axis=1)
+    ba = np.stack([b, b + 1, b + 1], axis=1)
+    fb = np.stack([f, f + 1, f + 1], axis=1)
+    bb = np.stack([b, b + 1, b], axis=1)
+    cf = np.stack([fa, fb], axis=1).reshape(-1, 3)
+    cb = np.stack([ba, bb], axis=1).reshape(-1, 3)
+    triangles = p[cf, cb]
+    params = np.stack([u[cf], v[cb]], axis=2)
+    node = cf * cols + cb  # grid node of each corner
+    a = node
+    c = np.roll(node, -1, axis=1)
+    keys = np.sort(np.stack([a, c], axis=2), axis=2).reshape(-1, 2)
+    unique, inverse = np.unique(keys, axis=0, return_inverse=True)
+    edges = inverse.reshape(-1, 3).astype(np.int64)
+    count = np.bincount(inverse.ravel(), minlength=len(unique))
+    nf, nb = unique // cols, unique % cols
+    edge_params = np.stack([u[nf], v[nb]], axis=2)
+    edge_points = p[nf, nb]
+    return SweepGrid(
+        triangles=triangles,
+        params=params,
+        edges=edges,
+        edge_params=edge_params,
+        edge_points=edge_points,
+        boundary=count == 1,
+        u=u,
+        v=v,
+        polylines=p,
+    )
+
+
+def sweep_points(grid: SweepGrid, params: np.ndarray) -> np.ndarray:
+    """(M, 3) rest positions (m) of (M, 2) sweep parameters (clamped to the sweep)."""
+    u, v = grid.u, grid.v
+    cols = len(v)
+    f = np.clip(np.searchsorted(u, params[:, 0], side="right") - 1, 0, len(u) - 2)
+    b = np.clip(np.searchsorted(v, params[:, 1], side="right") - 1, 0, cols - 2)
+    s = np.clip((params[:, 0] - u[f]) / (u[f + 1] - u[f]), 0.0, 1.0)
+    t = np.clip((params[:, 1] - v[b]) / (v[b + 1] - v[b]), 0.0, 1.0)
+    p = grid.polylines
+    upper = t >= s  # triangle A: (f,b),(f,b+1),(f+1,b+1) holds t >= s
+    p00, p11 = p[f, b], p[f + 1, b + 1]
+    p01, p10 = p[f, b + 1], p[f + 1, b]
+    return np.where(
+        upper[:, None],
+        p00 + t[:, None] * (p01 - p00) + s[:, None] * (p11 - p01),
+        p00 + s[:, None] * (p10 - p00) + t[:, None] * (p11 - p10),
+    )
+
+
+def cut_surface(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    face_materials: np.ndarray,
+    corner_uvs: np.ndarray,
+    polylines: np.ndarray,
+    *,
+    spacing: float,
+) -> SurfaceCut | None:
+    """Cut the closed surface along the sweep between ``polylines`` (module docstring).
+
+    Args:
+        vertices: (V, 3) float64 rest surface, m. faces: (F, 3) int64, outward.
+        face_materials: (F,) int64. corner_uvs: (F, 3, 2) float64.
+        polylines: (N + 1, B + 1, 3) the stroke's rest blade polylines, m.
+        spacing: cut-face point spacing, m.
+
+    Returns:
+        The cut surface, or None when the sweep does not meet the surface.
+
+    Raises:
+        SurfaceCutError: a crossing the rule cannot resolve (the message says where), even
+            with the sweep moved by ``JITTER`` of its size (a blade sample lying exactly on
+            a face's plane is such a crossing, as is a blade row along a face).
+    """
+    polylines = np.asarray(polylines, dtype=np.float64)
+    size = float(np.ptp(polylines.reshape(-1, 3), axis=0).max())
+    rng = np.random.default_rng(0)
+    for attempt in range(JITTER_ATTEMPTS + 1):
+        moved = polylines
+        if attempt:
+            moved = polylines + JITTER * size * rng.standard_normal(polylines.shape)
+        try:
+            return _cut_surface(vertices, faces, face_materials, corner_uvs, moved, spacing)
+        except SurfaceCutError:
+            if attempt == JITTER_ATTEMPTS:
+                raise
+    raise AssertionError("unreachable")
+
+
+def _cut_surface(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    face_materials: np.ndarray,
+    corner_uvs: np.ndarray,
+    polylines: np.ndarray,
+    spacing: float,
+) -> SurfaceCut | None:
+    grid = sweep_grid(polylines)
+    edge_len = np.linalg.norm(vertices[faces] - vertices[np.roll(faces, 1, axis=1)], axis=2)
+    push = PUSH_FRACTION * float(np.median(edge_len))
+    normals, areas = _normals(grid.triangles)
+    live = areas > 1e-12 * float(np.max(areas, initial=0.0))
+    pushed, moved = _pushed(vertices, grid.triangles[live], normals[live], push)
+    pairs = _candidate_pairs(pushed, faces, grid.triangles, live, push)
+    if len(pairs) == 0:
+        return None
+    edges, face_edges = _edges(faces)
+    points = _crossings(pushed, faces, edges, face_edges, grid, pairs)
+    if points is None:
+        return None
+    segments = points.segments
+    # skin: split the crossed faces
+    base = len(pushed)
+    split = _split_faces(pushed, faces, corner_uvs, face_edges, points, base)
+    keep = np.ones(len(faces), dtype=bool)
+    keep[split.parents_cut] = False
+    all_faces = np.concatenate([faces[keep], split.faces])
+    parents = np.concatenate([np.flatnonzero(keep), split.parents])
+    all_uvs = np.concatenate([corner_uvs[keep], split.uvs])
+    positions = np.concatenate([pushed, points.positions])
+    curve_edges = segments[:, :2] + base
+    copies, sector_side, face_copy = _sectors(
+        all_faces, curve_edges, base, len(points.positions), positions, segments, normals
+    )
+    # rewrite faces with their sector copies
+    for (face, corner), vertex in face_copy.items():
+        all_faces[face, corner] = vertex
+    vertex_count = base + len(points.positions) + copies.extra
+    vertex_positions = np.concatenate([positions, positions[copies.source_of_extra]])
+    # cut faces
+    query = SurfaceQuery(pushed, faces)
+    cut = _cut_faces(grid, points, query, spacing, pushed, faces)
+    front_of = copies.front
+    back_of = copies.back
+    new_vertices = [vertex_positions]
+    cut_faces = []
+    cut_params = []
+    next_vertex = vertex_count
+    if cut is not None:
+        tri, owner_point, cut_vertex_params, cut_vertex_positions, shared = cut
+        count = len(cut_vertex_params)
+        front_ids = np.full(count, -1, dtype=np.int64)
+        back_ids = np.full(count, -1, dtype=np.int64)
+        is_curve = owner_point >= 0
+        front_ids[is_curve] = front_of[owner_point[is_curve]]
+        back_ids[is_curve] = back_of[owner_point[is_curve]]
+        loose = np.flatnonzero(~is_curve)
+        front_ids[loose] = next_vertex + np.arange(len(loose))
+        next_vertex += len(loose)
+        new_vertices.append(cut_vertex_positions[loose])
+        doubled = loose[~shared[loose]]
+        back_ids[loose] = front_ids[loose]
+        back_ids[doubled] = next_vertex + np.arange(len(doubled))
+        next_vertex += len(doubled)
+        new_vertices.append(cut_vertex_positions[doubled])
+        front = front_ids[tri]
+        back = back_ids[tri][:, ::-1]
+        cut_faces = [front, back]
+        cut_params = [cut_vertex_params[tri], cut_vertex_params[tri][:, ::-1]]
+    faces_out = np.concatenate([all_faces, *cut_faces]) if cut_faces else all_faces
+    materials = np.concatenate(
+        [face_materials[parents], np.full(sum(len(c) for c in cut_faces), CUT_FACE)]
+    ).astype(np.int64)
+    uvs = np.concatenate([all_uvs, *cut_params]) if cut_params else all_uvs
+    vertices_out = np.concatenate(new_vertices)
+    sources = np.full(len(vertices_out), -1, dtype=np.int64)
+    sources[:base] = np.arange(base)
+    new_cut = np.arange(len(all_faces), len(faces_out), dtype=np.int64)
+    rim = np.concatenate([copies.front, copies.back])
+    rim_point = np.concatenate([np.arange(len(copies.front))] * 2)
+    rim, first = np.unique(rim, return_index=True)
+    rim_point = rim_point[first]
+    return SurfaceCut(
+        vertices=vertices_out,
+        faces=faces_out.astype(np.int64),
+        face_materials=materials,
+        corner_uvs=uvs,
+        vertex_sources=sources,
+        moved=moved,
+        new_cut_faces=new_cut,
+        rim_vertices=rim.astype(np.int64),
+        rim_params=points.params[rim_point],
+        rim_uvs=split.point_uvs[rim_point],
+        rim_materials=face_materials[points.face[rim_point]],
+    )
+
+
+# -- step 1: push -----------------------------------------------------------------------------
+
+
+def _normals(triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    n = np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0])
+    area = np.linalg.norm(n, axis=1)
+    return n / np.maximum(area, 1e-300)[:, None], 0.5 * area
+
+
+def _pushed(
+    vertices: np.ndarray, triangles: np.ndarray, normals: np.ndarray, push: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices within ``push`` of the triangles moved to ``push`` on their side (twice, for
+    a vertex near two triangles), and which moved."""
+    out = vertices.copy()
+    moved = np.zeros(len(vertices), dtype=bool)
+    if len(triangles) == 0:
+        return out, moved
+    centres = triangles.mean(axis=1)
+    reach = float(np.linalg.norm(triangles - centres[:, None], axis=2).max()) + push
+    tree = cKDTree(centres)
+    for _ in range(2):
+        near = tree.query_ball_point(out, reach)
+        counts = np.fromiter((len(n) for n in near), dtype=np.int64, count=len(out))
+        if counts.sum() == 0:
+            break
+        vertex = np.repeat(np.arange(len(out)), counts)
+        triangle = np.fromiter((t for n in near for t in n), dtype=np.int64, count=counts.sum())
+        offset = _push_offsets(out, triangles, normals, vertex, triangle, push)
+        hit = np.any(offset != 0.0, axis=1)
+        if not hit.any():
+            break
+        out[hit] += offset[hit]
+        moved |= hit
+    return out, moved
+
+
+@njit(cache=True)
+def _push_offsets(points, triangles, normals, vertex, triangle, push):
+    """(V, 3) move of each point: for its nearest triangle within ``push``, along that
+    triangle's normal to ``push`` on the point's side (the front for a point on it)."""
+    count = points.shape[0]
+    best = np.full(count, np.inf)
+    which = np.full(count, -1, dtype=np.int64)
+    for k in range(vertex.shape[0]):
+        i, t = vertex[k], triangle[k]
+        d = _point_triangle_distance(points[i], triangles[t])
+        if d < best[i]:
+            best[i] = d
+            which[i] = t
+    out = np.zeros((count, 3))
+    for i in range(count):
+        t = which[i]
+        if t < 0 or best[i] >= push:
+            continue
+        n = normals[t]
+        side = (
+            n[0] * (points[i, 0] - triangles[t, 0, 0])
+            + n[1] * (points[i, 1] - triangles[t, 0, 1])
+            + n[2] * (points[i, 2] - triangles[t, 0, 2])
+        )
+        target = push if side >= 0.0 else -push
+        for a in range(3):
+            out[i, a] = (target - side) * n[a]
+    return out
+
+
+@njit(cache=True)
+def _point_triangle_distance(p, tri):
+    """Distance (m) from point p to the closed triangle ``tri`` (3, 3)."""
+    a, b, c = tri[0], tri[1], tri[2]
+    ab = b - a
+    ac = c - a
+    ap = p - a
+    d1 = ab @ ap
+    d2 = ac @ ap
+    if d1 <= 0.0 and d2 <= 0.0:
+        return np.sqrt(ap @ ap)
+    bp = p - b
+    d3 = ab @ bp
+    d4 = ac @ bp
+    if d3 >= 0.0 and d4 <= d3:
+        return np.sqrt(bp @ bp)
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+        q = a + (d1 / (d1 - d3)) * ab
+        return np.sqrt((p - q) @ (p - q))
+    cp = p - c
+    d5 = ab @ cp
+    d6 = ac @ cp
+    if d6 >= 0.0 and d5 <= d6:
+        return np.sqrt(cp @ cp)
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+        q = a + (d2 / (d2 - d6)) * ac
+        return np.sqrt((p - q) @ (p - q))
+    va = d3 * d6 - d5 * d4
+    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
+        q = b + ((d4 - d3) / ((d4 - d3) + (d5 - d6))) * (c - b)
+        return np.sqrt((p - q) @ (p - q))
+    denom = 1.0 / (va + vb + vc)
+    q = a + ab * (vb * denom) + ac * (vc * denom)
+    return np.sqrt((p - q) @ (p - q))
+
+
+# -- step 2: crossings ------------------------------------------------------------------------
+
+
+def _candidate_pairs(
+    vertices: np.ndarray, faces: np.ndarray, sweep: np.ndarray, live: np.ndarray, pad: float
+) -> np.ndarray:
+    """(M, 2) int64 (surface face, sweep triangle) whose bounding boxes overlap."""
+    live_ids = np.flatnonzero(live)
+    if live_ids.size == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    tri = vertices[faces]
+    lo_f, hi_f = tri.min(axis=1), tri.max(axis=1)
+    sw = sweep[live_ids]
+    lo_s, hi_s = sw.min(axis=1), sw.max(axis=1)
+    inside = np.all((hi_f >= lo_s.min(axis=0) - pad) & (lo_f <= hi_s.max(axis=0) + pad), axis=1)
+    near_faces = np.flatnonzero(inside)
+    if near_faces.size == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    c_f = 0.5 * (lo_f[near_faces] + hi_f[near_faces])
+    c_s = 0.5 * (lo_s + hi_s)
+    r_f = 0.5 * np.linalg.norm(hi_f[near_faces] - lo_f[near_faces], axis=1)
+    r_s = 0.5 * np.linalg.norm(hi_s - lo_s, axis=1)
+    tree = cKDTree(c_s)
+    lists = tree.query_ball_point(c_f, r_f + r_s.max() + pad)
+    counts = np.fromiter((len(n) for n in lists), dtype=np.int64, count=len(lists))
+    f = np.repeat(near_faces, counts)
+    s = np.fromiter((t for n in lists for t in n), dtype=np.int64, count=counts.sum())
+    ok = np.all((hi_f[f] >= lo_s[s]) & (lo_f[f] <= hi_s[s]), axis=1)
+    return np.stack([f[ok], live_ids[s[ok]]], axis=1)
+
+
+def _edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(E, 2) undirected edges (low, high) and (F, 3) each face's edge from corner k to k+1."""
+    directed = np.stack([faces, np.roll(faces, -1, axis=1)], axis=2).reshape(-1, 2)
+    keys = np.sort(directed, axis=1)
+    edges, inverse = np.unique(keys, axis=0, return_inverse=True)
+    return edges.astype(np.int64), inverse.reshape(-1, 3).astype(np.int64)
+
+
+class _Points(NamedTuple):
+    positions: np.ndarray  # (P, 3) m
+    params: np.ndarray  # (P, 2) sweep (u, v), m
+    face: np.ndarray  # (P,) a surface face the point lies on (its own for a sweep point)
+    on_edge: np.ndarray  # (P,) surface edge of an edge point, -1 for a sweep point
+    edge_param: np.ndarray  # (P,) parameter from the edge's low vertex to its high one
+    segments: np.ndarray  # (Q, 4) int64: point, point, surface face, sweep triangle
+
+
+@njit(cache=True)
+def _segment_hits(starts, ends, triangles, segment_ids, triangle_ids):
+    """For each (segment, triangle) pair: whether it crosses (the swept surface's rule), and
+    the crossing's parameter along the segment."""
+    count = segment_ids.shape[0]
+    hit = np.zeros(count, dtype=np.bool_)
+    param = np.zeros(count)
+    for k in range(count):
+        s = segment_ids[k]
+        tri = triangles[triangle_ids[k]]
+        p, q = starts[s], ends[s]
+        if not segment_crosses_triangle(p[0], p[1], p[2], q[0], q[1], q[2], tri):
+            continue
+        n = np.cross(tri[1] - tri[0], tri[2] - tri[0])
+        dp = n @ (p - tri[0])
+        dq = n @ (q - tri[0])
+        hit[k] = True
+        param[k] = min(max(dp / (dp - dq), 0.0), 1.0) if dp != dq else 0.5
+    return hit, param
+
+
+def _crossings(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    edges: np.ndarray,
+    face_edges: np.ndarray,
+    grid: SweepGrid,
+    pairs: np.ndarray,
+) -> _Points | None:
+    """The edge and sweep points of the face/sweep-triangle pairs, and the curve segments."""
+    face, tri = pairs[:, 0], pairs[:, 1]
+    # edge points: surface edge x sweep triangle
+    e_ids = face_edges[face].ravel()
+    e_tri = np.repeat(tri, 3)
+    key = np.unique(np.stack([e_ids, e_tri], axis=1), axis=0)
+    starts, ends = vertices[edges[:, 0]], vertices[edges[:, 1]]
+    hit, s = _segment_hits(starts, ends, grid.triangles, key[:, 0], key[:, 1])
+    e_key, e_s = key[hit], s[hit]
+    e_pos = starts[e_key[:, 0]] + e_s[:, None] * (ends[e_key[:, 0]] - starts[e_key[:, 0]])
+    e_param = _params_in_triangle(grid, e_key[:, 1], e_pos)
+    # sweep points: sweep edge x surface face
+    g_ids = grid.edges[tri].ravel()
+    g_face = np.repeat(face, 3)
+    key = np.unique(np.stack([g_ids, g_face], axis=1), axis=0)
+    tri_points = vertices[faces]
+    g_start, g_end = grid.edge_points[:, 0], grid.edge_points[:, 1]
+    hit, s = _segment_hits(g_start, g_end, tri_points, key[:, 0], key[:, 1])
+    g_key, g_s = key[hit], s[hit]
+    g_pos = g_start[g_key[:, 0]] + g_s[:, None] * (g_end[g_key[:, 0]] - g_start[g_key[:, 0]])
+    ends_params = grid.edge_params[g_key[:, 0]]
+    g_param = ends_params[:, 0] + g_s[:, None] * (ends_params[:, 1] - ends_params[:, 0])
+    n_e, n_g = len(e_key), len(g_key)
+    if n_e == 0:
+        return None
+    positions = np.concatenate([e_pos, g_pos])
+    params = np.concatenate([e_param, g_param])
+    # which (face, sweep triangle) pairs each point belongs to
+    edge_faces = _edge_faces(face_edges, len(edges))
+    owner_pairs = []
+    owner_points = []
+    for side in range(2):
+        f = edge_faces[e_key[:, 0], side]
+        ok = f >= 0
+        owner_pairs.append(np.stack([f[ok], e_key[ok, 1]], axis=1))
+        owner_points.append(np.flatnonzero(ok))
+    sweep_edge_tris = _edge_faces(grid.edges, len(grid.edge_params))
+    for side in range(2):
+        t = sweep_edge_tris[g_key[:, 0], side]
+        ok = t >= 0
+        owner_pairs.append(np.stack([g_key[ok, 1], t[ok]], axis=1))
+        owner_points.append(n_e + np.flatnonzero(ok))
+    owner_pairs = np.concatenate(owner_pairs)
+    owner_points = np.concatenate(owner_points)
+    order = np.lexsort((owner_points, owner_pairs[:, 1], owner_pairs[:, 0]))
+    owner_pairs, owner_points = owner_pairs[order], owner_points[order]
+    unique, start, counts = np.unique(owner_pairs, axis=0, return_index=True, return_counts=True)
+    if np.any(counts != 2):
+        bad = unique[counts != 2][0]
+        raise SurfaceCutError(
+            f"surface face {bad[0]} and sweep triangle {bad[1]} meet in "
+            f"{counts[counts != 2][0]} crossings, not 2 (a degenerate crossing)"
+        )
+    segments = np.stack(
+        [owner_points[start], owner_points[start + 1], unique[:, 0], unique[:, 1]], axis=1
+    )
+    point_face = np.concatenate([edge_faces[e_key[:, 0], 0], g_key[:, 1]])
+    on_edge = np.concatenate([e_key[:, 0], np.full(n_g, -1, dtype=np.int64)])
+    edge_param = np.concatenate([e_s, np.zeros(n_g)])
+    return _Points(positions, params, point_face, on_edge, edge_param, segments.astype(np.int64))
+
+
+def _edge_faces(face_edges: np.ndarray, edge_count: int) -> np.ndarray:
+    """(E, 2) the (at most two) faces of each edge, -1 where there is none."""
+    out = np.full((edge_count, 2), -1, dtype=np.int64)
+    flat = face_edges.ravel()
+    owner = np.repeat(np.arange(len(face_edges)), face_edges.shape[1])
+    order = np.argsort(flat, kind="stable")
+    flat, owner = flat[order], owner[order]
+    first = np.ones(len(flat), dtype=bool)
+    first[1:] = flat[1:] != flat[:-1]
+    out[flat[first], 0] = owner[first]
+    out[flat[~first], 1] = owner[~first]
+    return out
+
+
+def _params_in_triangle(grid: SweepGrid, triangles: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(M, 2) sweep parameters of points lying on the given sweep triangles."""
+    tri = grid.triangles[triangles]
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    e1, e2, d = b - a, c - a, points - a
+    d11 = np.einsum("ij,ij->i", e1, e1)
+    d12 = np.einsum("ij,ij->i", e1, e2)
+    d22 = np.einsum("ij,ij->i", e2, e2)
+    d1 = np.einsum("ij,ij->i", d, e1)
+    d2 = np.einsum("ij,ij->i", d, e2)
+    det = d11 * d22 - d12 * d12
+    beta = (d22 * d1 - d12 * d2) / det
+    gamma = (d11 * d2 - d12 * d1) / det
+    pr = grid.params[triangles]
+    return pr[:, 0] + beta[:, None] * (pr[:, 1] - pr[:, 0]) + gamma[:, None] * (pr[:, 2] - pr[:, 0])
+
+
+# -- step 3: the skin -------------------------------------------------------------------------
+
+
+class _Split(NamedTuple):
+    faces: np.ndarray  # (S, 3) new faces, vertex ids (curve points from ``base``)
+    parents: np.ndarray  # (S,) the face each came from
+    uvs: np.ndarray  # (S, 3, 2)
+    parents_cut: np.ndarray  # the faces replaced
+    point_uvs: np.ndarray  # (P, 2) each curve point's UV on its face
+
+
+def _split_faces(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    corner_uvs: np.ndarray,
+    face_edges: np.ndarray,
+    points: _Points,
+    base: int,
+) -> _Split:
+    """Each crossed face triangulated again with its curve points and segments (pythoncdt in
+    barycentric coordinates)."""
+    segs = points.segments
+    by_face: dict[int, list[int]] = {}
+    for q, f in enumerate(segs[:, 2]):
+        by_face.setdefault(int(f), []).append(q)
+    edge_points: dict[int, list[int]] = {}
+    for p in np.flatnonzero(points.on_edge >= 0):
+        edge_points.setdefault(int(points.on_edge[p]), []).append(int(p))
+    out_faces, out_parents, out_uvs = [], [], []
+    point_uvs = np.zeros((len(points.positions), 2))
+    for f, seg_ids in by_face.items():
+        corners = faces[f]
+        tri = vertices[corners]
+        # reference coordinates of every point on this face
+        local: dict[int, int] = {}  # point -> local index
+        coords = [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0)]
+        boundary: list[list[int]] = [[0], [1], [2]]  # per edge k (corner k -> k+1): local ids
+        for k in range(3):
+            e = face_edges[f, k]
+            lo = min(corners[k], corners[(k + 1) % 3])
+            ps = edge_points.get(int(e), [])
+            ts = []
+            for p in ps:
+                s = points.edge_param[p]
+                t = s if corners[k] == lo else 1.0 - s  # from corner k
+                ts.append((t, p))
+            ts.sort()
+            for t, p in ts:
+                local[p] = len(coords)
+                coords.append(_edge_coordinate(k, t))
+                boundary[k].append(local[p])
+        for q in seg_ids:
+            for p in segs[q, :2]:
+                p = int(p)
+                if p not in local:
+                    local[p] = len(coords)
+                    coords.append(tuple(_barycentric(tri, points.positions[p])))
+        ring = boundary[0] + boundary[1] + boundary[2]
+        constraint = [(ring[i], ring[(i + 1) % len(ring)]) for i in range(len(ring))]
+        constraint += [(local[int(segs[q, 0])], local[int(segs[q, 1])]) for q in seg_ids]
+        xy = np.array(coords, dtype=np.float64)
+        triangles = _triangulate(xy, np.array(constraint, dtype=np.uint32), f)
+        ids = np.empty(len(coords), dtype=np.int64)
+        ids[:3] = corners
+        for p, i in local.items():
+            ids[i] = base + p
+        out_faces.append(ids[triangles])
+        out_parents.append(np.full(len(triangles), f, dtype=np.int64))
+        uv = corner_uvs[f]
+        w = np.stack([1.0 - xy[:, 0] - xy[:, 1], xy[:, 0], xy[:, 1]], axis=1)
+        local_uvs = w @ uv
+        out_uvs.append(local_uvs[triangles])
+        for p, i in local.items():
+            point_uvs[p] = local_uvs[i]
+    return _Split(
+        faces=np.concatenate(out_faces),
+        parents=np.concatenate(out_parents),
+        uvs=np.concatenate(out_uvs),
+        parents_cut=np.array(sorted(by_face), dtype=np.int64),
+        point_uvs=point_uvs,
+    )
+
+
+def _edge_coordinate(k: int, t: float) -> tuple[float, float]:
+    """Reference coordinates of the point at ``t`` from corner k on edge k -> k + 1, exact on
+    the edge's line (on the third edge x + y = 1 holds exactly)."""
+    if k == 0:
+        return (t, 0.0)
+    if k == 2:
+        return (0.0, 1.0 - t)
+    if t <= 0.5:  # from (1, 0) toward (0, 1)
+        x = 1.0 - t
+        return (x, 1.0 - x)
+    y = t
+    return (1.0 - y, y)
+
+
+def _barycentric(tri: np.ndarray, p: np.ndarray) -> np.ndarray:
+    e1, e2, d = tri[1] - tri[0], tri[2] - tri[0], p - tri[0]
+    m = np.array([[e1 @ e1, e1 @ e2], [e1 @ e2, e2 @ e2]])
+    return np.clip(np.linalg.solve(m, np.array([d @ e1, d @ e2])), 0.0, 1.0)
+
+
+def _triangulate(xy: np.ndarray, constraints: np.ndarray, where: object) -> np.ndarray:
+    """(T, 3) counter-clockwise triangles of the polygon bounded by the constraints."""
+    t = cdt.Triangulation(
+        cdt.VertexInsertionOrder.AS_PROVIDED, cdt.IntersectingConstraintEdges.NOT_ALLOWED, 0.0
+    )
+    try:
+        t.insert_vertices(np.ascontiguousarray(xy))
+        t.insert_edges(np.ascontiguousarray(constraints))
+        t.erase_outer_triangles()
+    except Exception as error:
+        raise SurfaceCutError(f"triangulating {where} failed: {error}") from error
+    if t.vertices_count() != len(xy):
+        raise SurfaceCutError(f"triangulating {where} merged points (a degenerate crossing)")
+    return np.asarray(t.triangles_array()["vertices"], dtype=np.int64)
+
+
+class _Copies(NamedTuple):
+    front: np.ndarray  # (P,) the copy of each curve point on the sweep's front side
+    back: np.ndarray  # (P,) ... on its back side
+    extra: int  # copies made beyond the points themselves
+    source_of_extra: np.ndarray  # (extra,) the vertex each extra copy copies
+
+
+def _sectors(
+    faces: np.ndarray,
+    curve_edges: np.ndarray,
+    base: int,
+    point_count: int,
+    positions: np.ndarray,
+    segments: np.ndarray,
+    sweep_normals: np.ndarray,
+) -> tuple[_Copies, dict, dict]:
+    """Split the faces around each curve point into sectors at the curve's edges; each sector
+    gets a copy of the point. Returns the copies, each sector's side, and the face corners to
+    rewrite."""
+    curve = {(min(a, b), max(a, b)): q for q, (a, b) in enumerate(curve_edges)}
+    corner_face = np.repeat(np.arange(len(faces)), 3)
+    corner_k = np.tile(np.arange(3), len(faces))
+    flat = faces.ravel()
+    mask = flat >= base
+    incident: dict[int, list[tuple[int, int]]] = {}
+    for f, k, v in zip(corner_face[mask], corner_k[mask], flat[mask], strict=True):
+        incident.setdefault(int(v), []).append((int(f), int(k)))
+    front = np.full(point_count, -1, dtype=np.int64)
+    back = np.full(point_count, -1, dtype=np.int64)
+    extra_sources: list[int] = []
+    face_copy: dict[tuple[int, int], int] = {}
+    next_id = base + point_count
+    for v, corners in incident.items():
+        # union faces around v across edges (v, x) that are not curve edges
+        parent = {f: f for f, _ in corners}
+
+        def find(f: int, parent: dict = parent) -> int:
+            while parent[f] != f:
+                parent[f] = parent[parent[f]]
+                f = parent[f]
+            return f
+
+        by_edge: dict[int, list[int]] = {}
+        for f, k in corners:
+            for x in (faces[f, (k + 1) % 3], faces[f, (k + 2) % 3]):
+                by_edge.setdefault(int(x), []).append(f)
+        side_votes: dict[int, float] = {}
+        for x, fs in by_edge.items():
+            key = (min(v, x), max(v, x))
+            if key in curve:
+                q = curve[key]
+                n = sweep_normals[segments[q, 3]]
+                for f in fs:
+                    c = positions[faces[f]].mean(axis=0)
+                    side_votes[f] = side_votes.get(f, 0.0) + float(n @ (c - positions[v]))
+                continue
+            for f in fs[1:]:
+                ra, rb = find(fs[0]), find(f)
+                if ra != rb:
+                    parent[rb] = ra
+        roots: dict[int, list[tuple[int, int]]] = {}
+        for f, k in corners:
+            roots.setdefault(find(f), []).append((f, k))
+        p = v - base
+        sectors = list(roots.values())
+        scores = []
+        for sector in sectors:
+            scores.append(sum(side_votes.get(f, 0.0) for f, _ in sector))
+        order = np.argsort(scores)[::-1]  # most frontal first
+        for rank, s in enumerate(order):
+            sector = sectors[s]
+            vertex = v if rank == 0 else next_id
+            if rank:
+                next_id += 1
+                extra_sources.append(v)
+                for f, k in sector:
+                    face_copy[(f, k)] = vertex
+            if rank == 0:
+                front[p] = vertex
+            if rank == len(order) - 1:
+                back[p] = vertex
+    copies = _Copies(
+        front=front,
+        back=back,
+        extra=len(extra_sources),
+        source_of_extra=np.array(extra_sources, dtype=np.int64),
+    )
+    return copies, {}, face_copy
+
+
+# -- step 4: cut faces ------------------------------------------------------------------------
+
+
+def _cut_faces(
+    grid: SweepGrid,
+    points: _Points,
+    query: SurfaceQuery,
+    spacing: float,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """The sweep's part inside the surface, triangulated in (u, v).
+
+    Returns (T, 3) CCW triangles over the cut-face points, each point's curve point (-1 if
+    none), their (u, v) and rest positions, and whether each lies on the sweep's boundary
+    (shared by both sides); None when nothing of the sweep is inside."""
+    segs = points.segments
+    # curve points, merged where they coincide in (u, v)
+    params = points.params
+    group = _merge(params)
+    g_count = int(group.max()) + 1
+    g_param = np.zeros((g_count, 2))
+    g_param[group] = params
+    g_point = np.full(g_count, -1, dtype=np.int64)
+    g_point[group] = np.arange(len(params))
+    curve = np.unique(np.sort(group[segs[:, :2]], axis=1), axis=0)
+    curve = curve[curve[:, 0] != curve[:, 1]]
+    # the sweep's boundary, split at the curve points on it
+    u, v = grid.u, grid.v
+    box = np.array([[u[0], v[0]], [u[-1], v[0]], [u[-1], v[-1]], [u[0], v[-1]]])
+    boundary_points = np.flatnonzero((points.on_edge < 0) & _on_box(params, box))
+    nodes = _grid_boundary(u, v)
+    ring = np.concatenate([nodes, params[boundary_points]])
+    ring_ids = np.concatenate([np.full(len(nodes), -1), group[boundary_points]])
+    order = np.argsort(_box_parameter(ring, box), kind="stable")
+    ring, ring_ids = ring[order], ring_ids[order].astype(np.int64)
+    # vertices: curve groups, then boundary grid points, then interior samples
+    xy = [g_param]
+    new_ring = np.where(ring_ids >= 0, ring_ids, 0)
+    loose_ring = np.flatnonzero(ring_ids < 0)
+    new_ring[loose_ring] = g_count + np.arange(len(loose_ring))
+    xy.append(ring[loose_ring])
+    ring_edges = np.stack([new_ring, np.roll(new_ring, -1)], axis=1)
+    ring_edges = ring_edges[ring_edges[:, 0] != ring_edges[:, 1]]
+    samples = _interior_samples(grid, spacing, np.concatenate([g_param, ring]), curve, g_param)
+    if len(samples):
+        inside = query.contains(sweep_points(grid, samples))
+        samples = samples[inside]
+    xy.append(samples)
+    xy = np.concatenate(xy)
+    xy_merged, remap = _dedupe(xy)
+    constraints = np.concatenate([curve, ring_edges])
+    constraints = remap[constraints]
+    constraints = constraints[constraints[:, 0] != constraints[:, 1]]
+    constraints = np.unique(np.sort(constraints, axis=1), axis=0)
+    triangles = _triangulate(xy_merged, constraints.astype(np.uint32), "a cut face")
+    if len(triangles) == 0:
+        return None
+    # regions between constraints, kept where inside
+    labels = _regions(triangles, constraints)
+    centres = xy_merged[triangles].mean(axis=1)
+    inside = query.contains(sweep_points(grid, centres))
+    region_count = int(labels.max()) + 1
+    votes = np.bincount(labels, weights=np.where(inside, 1.0, -1.0), minlength=region_count)
+    keep = votes[labels] > 0.0
+    triangles = triangles[keep]
+    if len(triangles) == 0:
+        return None
+    used = np.unique(triangles)
+    local = np.full(len(xy_merged), -1, dtype=np.int64)
+    local[used] = np.arange(len(used))
+    # curve point of each merged vertex (the first of its group)
+    merged_point = np.full(len(xy_merged), -1, dtype=np.int64)
+    merged_point[remap[:g_count]] = g_point
+    owner = merged_point[used]
+    vertex_params = xy_merged[used]
+    positions = sweep_points(grid, vertex_params)
+    positions[owner >= 0] = points.positions[owner[owner >= 0]]
+    shared = np.zeros(len(used), dtype=bool)
+    ring_vertices = np.unique(remap[new_ring])
+    shared[np.isin(used, ring_vertices)] = True
+    return local[triangles], owner, vertex_params, positions, shared
+
+
+def _grid_boundary(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(M, 2) the grid's boundary nodes in (u, v)."""
+    bottom = np.stack([u, np.full(len(u), v[0])], axis=1)
+    right = np.stack([np.full(len(v) - 2, u[-1]), v[1:-1]], axis=1)
+    top = np.stack([u[::-1], np.full(len(u), v[-1])], axis=1)
+    left = np.stack([np.full(len(v) - 2, u[0]), v[-2:0:-1]], axis=1)
+    return np.concatenate([bottom, right, top, left])
+
+
+def _on_box(params: np.ndarray, box: np.ndarray) -> np.ndarray:
+    tol = 1e-9 * max(float(np.ptp(box[:, 0])), float(np.ptp(box[:, 1])), 1e-12)
+    return (
+        (np.abs(params[:, 0] - box[0, 0]) <= tol)
+        | (np.abs(params[:, 0] - box[1, 0]) <= tol)
+        | (np.abs(params[:, 1] - box[0, 1]) <= tol)
+        | (np.abs(params[:, 1] - box[2, 1]) <= tol)
+    )
+
+
+def _box_parameter(params: np.ndarray, box: np.ndarray) -> np.ndarray:
+    """Position of boundary points along the box's counter-clockwise perimeter (0 at its
+    lower-left corner)."""
+    w = box[1, 0] - box[0, 0]
+    h = box[2, 1] - box[1, 1]
+    x = params[:, 0] - box[0, 0]
+    y = params[:, 1] - box[0, 1]
+    dist = np.stack([np.abs(y), np.abs(x - w), np.abs(y - h), np.abs(x)], axis=1)
+    side = np.argmin(dist, axis=1)
+    along = np.choose(side, [x, w + y, w + h + (w - x), 2 * w + h + (h - y)])
+    return along
+
+
+def _interior_samples(
+    grid: SweepGrid, spacing: float, fixed: np.ndarray, curve: np.ndarray, g_param: np.ndarray
+) -> np.ndarray:
+    """A grid of (u, v) points of ``spacing`` over the sweep, none nearer than half a spacing
+    to a fixed point or to a curve segment."""
+    u, v = grid.u, grid.v
+    nu = max(int(np.ceil((u[-1] - u[0]) / spacing)), 1)
+    nv = max(int(np.ceil((v[-1] - v[0]) / spacing)), 1)
+    if nu < 2 or nv < 2:
+        return np.zeros((0, 2))
+    gu = np.linspace(u[0], u[-1], nu + 1)[1:-1]
+    gv = np.linspace(v[0], v[-1], nv + 1)[1:-1]
+    samples = np.stack(np.meshgrid(gu, gv, indexing="ij"), axis=-1).reshape(-1, 2)
+    if len(samples) == 0:
+        return samples
+    a, b = g_param[curve[:, 0]], g_param[curve[:, 1]]
+    lengths = np.linalg.norm(b - a, axis=1)
+    steps = np.maximum(np.ceil(lengths / (0.25 * spacing)).astype(np.int64), 1)
+    t = np.concatenate([np.arange(n) / n for n in steps])
+    along = np.repeat(a, steps, axis=0) + t[:, None] * np.repeat(b - a, steps, axis=0)
+    blockers = np.concatenate([fixed, along])
+    distance, _ = cKDTree(blockers).query(samples)
+    return samples[distance >= 0.5 * spacing]
+
+
+def _merge(params: np.ndarray) -> np.ndarray:
+    """(P,) group of each point: points within ``MERGE_DISTANCE`` share one (numbered from 0)."""
+    pairs = cKDTree(params).query_pairs(MERGE_DISTANCE, output_type="ndarray")
+    n = len(params)
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    _, labels = connected_components(graph, directed=False)
+    return labels.astype(np.int64)
+
+
+def _dedupe(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Points merged where within ``MERGE_DISTANCE``: the kept ones and the map to them."""
+    labels = _merge(xy)
+    _, first = np.unique(labels, return_index=True)
+    return xy[first], labels
+
+
+def _regions(triangles: np.ndarray, constraints: np.ndarray) -> np.ndarray:
+    """(T,) region of each triangle: triangles joined across edges that are no constraint."""
+    edges = np.stack([triangles, np.roll(triangles, -1, axis=1)], axis=2).reshape(-1, 2)
+    keys = np.sort(edges, axis=1)
+    owner = np.repeat(np.arange(len(triangles)), 3)
+    fixed = {(int(a), int(b)) for a, b in constraints}
+    free = np.array([(int(a), int(b)) not in fixed for a, b in keys], dtype=bool)
+    keys, owner = keys[free], owner[free]
+    order = np.lexsort((keys[:, 1], keys[:, 0]))
+    keys, owner = keys[order], owner[order]
+    same = np.all(keys[1:] == keys[:-1], axis=1)
+    a, b = owner[:-1][same], owner[1:][same]
+    n = len(triangles)
+    graph = coo_matrix((np.ones(len(a)), (a, b)), shape=(n, n))
+    _, labels = connected_components(graph, directed=False)
+    return labels.astype(np.int64)
