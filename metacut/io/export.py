@@ -1,4 +1,5 @@
-"""Exports for other tools: SOFA collision spheres (``.sph``) and a textured Wavefront OBJ.
+"""Exports for other tools: SOFA collision spheres (``.sph``) and textured Wavefront OBJs (an
+organ's surface, or a piece's with its capsule and cut faces as two materials).
 
 Numbers are written with Python's shortest round-trip ``repr``, so reading a file back gives
 the same float64 values bit for bit. Every file is written atomically (temp file + rename).
@@ -10,17 +11,51 @@ import io
 import os
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 from PIL import Image
 
 from metacut.errors import MetacutError
 from metacut.io.organ_file import open_atomic
-from metacut.io.surface_mesh import SurfaceMesh
+from metacut.io.surface_mesh import CAPSULE, CUT_FACE, SurfaceMesh
 
 SPH_HEADER = "sph 1.0"
 SPH_SPHERE = "sphe"
 SPH_COUNT = "nums"
+
+MATERIAL_NAMES = {CAPSULE: "capsule", CUT_FACE: "cut_face"}
+"""OBJ / MTL material name of each face material (``metacut.io.surface_mesh``)."""
+
+CUT_FACE_COLOR = "0.72 0.30 0.28"
+"""MTL ``Kd`` of the cut faces where there is no cut-face image: raw liver tissue."""
+
+
+class MaterialSurface(Protocol):
+    """A surface with capsule and cut faces, as :func:`write_piece_obj` reads it: a
+    ``metacut.sim.cutting.pieces.PieceSurface`` or a :class:`SurfaceMesh`.
+
+    Attributes:
+        vertices: (V, 3) float64, m.
+        faces: (F, 3) integer indices into ``vertices``, counter-clockwise seen from outside.
+        corner_uvs: (F, 3, 2) float64 UV per face corner, or None.
+        face_materials: (F,) ``CAPSULE`` or ``CUT_FACE`` per face, or None (all capsule).
+        texture: (H, W, 3 or 4) uint8 image of the capsule faces, or None.
+        cut_texture: (H, W, 3 or 4) uint8 image of the cut faces, or None.
+    """
+
+    @property
+    def vertices(self) -> np.ndarray: ...
+    @property
+    def faces(self) -> np.ndarray: ...
+    @property
+    def corner_uvs(self) -> np.ndarray | None: ...
+    @property
+    def face_materials(self) -> np.ndarray | None: ...
+    @property
+    def texture(self) -> np.ndarray | None: ...
+    @property
+    def cut_texture(self) -> np.ndarray | None: ...
 
 
 def write_sph(
@@ -126,6 +161,51 @@ def write_surface_obj(path: str | os.PathLike[str], mesh: SurfaceMesh) -> list[P
     return written
 
 
+def write_piece_obj(surface: MaterialSurface, path: str | os.PathLike[str]) -> list[Path]:
+    """Write a piece's surface as ``NAME.obj`` + ``NAME.mtl`` + its images.
+
+    The OBJ has one ``v`` per vertex (m), one ``vt`` per distinct corner UV (exact duplicates
+    merged) and its faces grouped by material: ``usemtl capsule`` before the organ's skin,
+    ``usemtl cut_face`` before the faces a cut made (``f v/vt``, or ``f v`` without UVs; a
+    group without faces is left out). No normals: viewers compute them from the faces. The
+    MTL defines both materials; ``capsule``'s ``map_Kd`` is ``NAME.png`` (the texture) and
+    ``cut_face``'s ``NAME_cut.png`` (the cut texture) where the surface has them, else they
+    are plain colours. PNGs hold the images as stored (row 0 at the top).
+
+    Args:
+        surface: a ``PieceSurface`` (``Simulation.pieces()[k].surface``) or a ``SurfaceMesh``.
+        path: the ``.obj`` file; the ``.mtl`` and PNGs go beside it with the same stem.
+
+    Returns:
+        The files written: ``[obj, mtl]``, then ``NAME.png`` and ``NAME_cut.png`` where written.
+
+    Raises:
+        MetacutError: the path is not a ``.obj`` name without spaces; the arrays have wrong
+            shapes, non-finite positions or UVs, face indices out of range or unknown face
+            materials; an image is not (H, W, 3|4) uint8; or a file cannot be written.
+    """
+    obj_path = Path(path)
+    _check_obj_path(obj_path)
+    materials = _check_piece(obj_path, surface)
+    mtl_path = obj_path.with_suffix(".mtl")
+    images = {
+        MATERIAL_NAMES[CAPSULE]: (surface.texture, obj_path.with_suffix(".png")),
+        MATERIAL_NAMES[CUT_FACE]: (
+            surface.cut_texture,
+            obj_path.with_name(obj_path.stem + "_cut.png"),
+        ),
+    }
+    written, maps = [obj_path, mtl_path], {}
+    for name, (image, png_path) in images.items():
+        if image is not None:
+            _write_atomic(png_path, _png_bytes(image))
+            written.append(png_path)
+            maps[name] = png_path.name
+    _write_atomic(mtl_path, _text_bytes(_piece_mtl_lines(obj_path.stem, maps)))
+    _write_atomic(obj_path, _text_bytes(_piece_obj_lines(obj_path.stem, surface, materials)))
+    return written
+
+
 def _check_spheres(where: str, centers: np.ndarray, radii: np.ndarray) -> None:
     """Refuse centres that are not (S, 3), radii that are not (S,), non-finite or r <= 0."""
     if centers.ndim != 2 or centers.shape[1] != 3 or radii.shape != (centers.shape[0],):
@@ -175,36 +255,109 @@ def _check_mesh(path: Path, mesh: SurfaceMesh) -> None:
             f"OBJ export {path}: mesh {mesh.name!r} has non-finite vertex positions or UVs; "
             "repair the mesh before exporting"
         )
-    texture = mesh.texture
-    if texture is not None and (
-        texture.dtype != np.uint8 or texture.ndim != 3 or texture.shape[2] not in (3, 4)
+    _check_image(path, f"texture of mesh {mesh.name!r}", mesh.texture)
+
+
+def _check_piece(path: Path, surface: MaterialSurface) -> np.ndarray:
+    """The (F,) face materials of ``surface``, or MetacutError for what OBJ/PNG cannot hold."""
+    vertices, faces, uvs = surface.vertices, surface.faces, surface.corner_uvs
+    count = len(faces)
+    materials = (
+        np.full(count, CAPSULE, dtype=np.int64)
+        if surface.face_materials is None
+        else np.asarray(surface.face_materials)
+    )
+    if (
+        vertices.ndim != 2
+        or vertices.shape[1] != 3
+        or faces.shape != (count, 3)
+        or (uvs is not None and uvs.shape != (count, 3, 2))
+        or materials.shape != (count,)
     ):
         raise MetacutError(
-            f"OBJ export {path}: texture of mesh {mesh.name!r} is {texture.dtype} "
-            f"{texture.shape}, expected (H, W, 3) or (H, W, 4) uint8"
+            f"OBJ export {path}: vertices must be (V, 3), faces (F, 3), corner_uvs (F, 3, 2) "
+            f"and face_materials (F,), got {vertices.shape}, {faces.shape}, "
+            f"{None if uvs is None else uvs.shape} and {materials.shape}"
+        )
+    if not np.isfinite(vertices).all() or (uvs is not None and not np.isfinite(uvs).all()):
+        raise MetacutError(
+            f"OBJ export {path}: the surface has non-finite vertex positions or UVs; "
+            "export it from a frame that stepped without error"
+        )
+    if count and not (faces.min() >= 0 and faces.max() < vertices.shape[0]):
+        raise MetacutError(
+            f"OBJ export {path}: face indices must lie in 0..{vertices.shape[0] - 1} (the "
+            f"vertices), got {faces.min()}..{faces.max()}"
+        )
+    unknown = np.setdiff1d(materials, list(MATERIAL_NAMES))
+    if unknown.size:
+        raise MetacutError(
+            f"OBJ export {path}: face materials {unknown.tolist()} are unknown; each face must "
+            f"be CAPSULE ({CAPSULE}) or CUT_FACE ({CUT_FACE})"
+        )
+    _check_image(path, "texture", surface.texture)
+    _check_image(path, "cut texture", surface.cut_texture)
+    return materials
+
+
+def _check_image(path: Path, what: str, image: np.ndarray | None) -> None:
+    if image is not None and (
+        image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] not in (3, 4)
+    ):
+        raise MetacutError(
+            f"OBJ export {path}: {what} is {image.dtype} {image.shape}, expected (H, W, 3) or "
+            "(H, W, 4) uint8"
         )
 
 
 def _obj_lines(stem: str, mesh: SurfaceMesh) -> list[str]:
     """The OBJ text, one line per list item."""
-    lines = [
+    uv_lines, face_lines = _uv_face_lines(mesh.faces, mesh.corner_uvs)
+    return [
         f"# metacut surface {mesh.name!r}: {mesh.vertex_count} vertices, {mesh.face_count} "
         "faces, metres",
         f"mtllib {stem}.mtl",
-        *(f"v {x!r} {y!r} {z!r}" for x, y, z in mesh.vertices.tolist()),
+        *_vertex_lines(mesh.vertices),
+        *uv_lines,
+        f"usemtl {stem}",
+        *face_lines,
     ]
-    faces = (mesh.faces + 1).tolist()
-    if mesh.corner_uvs is None:
-        corners = [f"f {a} {b} {c}" for a, b, c in faces]
-    else:
-        uvs, uv_index = np.unique(mesh.corner_uvs.reshape(-1, 2), axis=0, return_inverse=True)
-        lines += [f"vt {u!r} {v!r}" for u, v in uvs.tolist()]
-        face_uvs = (uv_index.reshape(-1, 3) + 1).tolist()
-        corners = [
-            f"f {a}/{ta} {b}/{tb} {c}/{tc}"
-            for (a, b, c), (ta, tb, tc) in zip(faces, face_uvs, strict=True)
-        ]
-    return [*lines, f"usemtl {stem}", *corners]
+
+
+def _piece_obj_lines(stem: str, surface: MaterialSurface, materials: np.ndarray) -> list[str]:
+    """The OBJ text of a piece: its faces grouped by material (file order within a group)."""
+    uv_lines, face_lines = _uv_face_lines(surface.faces, surface.corner_uvs)
+    cut = int(np.count_nonzero(materials == CUT_FACE))
+    lines = [
+        f"# metacut piece: {surface.vertices.shape[0]} vertices, {len(face_lines)} faces "
+        f"({cut} cut), metres",
+        f"mtllib {stem}.mtl",
+        *_vertex_lines(surface.vertices),
+        *uv_lines,
+    ]
+    for code, name in MATERIAL_NAMES.items():
+        group = np.flatnonzero(materials == code)
+        if group.size:
+            lines += [f"usemtl {name}", *(face_lines[f] for f in group.tolist())]
+    return lines
+
+
+def _vertex_lines(vertices: np.ndarray) -> list[str]:
+    return [f"v {x!r} {y!r} {z!r}" for x, y, z in vertices.tolist()]
+
+
+def _uv_face_lines(faces: np.ndarray, corner_uvs: np.ndarray | None) -> tuple[list[str], list[str]]:
+    """One ``vt`` line per distinct corner UV and one ``f`` line per face (1-based)."""
+    corners = (faces + 1).tolist()
+    if corner_uvs is None:
+        return [], [f"f {a} {b} {c}" for a, b, c in corners]
+    uvs, uv_index = np.unique(corner_uvs.reshape(-1, 2), axis=0, return_inverse=True)
+    face_uvs = (uv_index.reshape(-1, 3) + 1).tolist()
+    face_lines = [
+        f"f {a}/{ta} {b}/{tb} {c}/{tc}"
+        for (a, b, c), (ta, tb, tc) in zip(corners, face_uvs, strict=True)
+    ]
+    return [f"vt {u!r} {v!r}" for u, v in uvs.tolist()], face_lines
 
 
 def _mtl_lines(stem: str, *, textured: bool) -> list[str]:
@@ -212,6 +365,20 @@ def _mtl_lines(stem: str, *, textured: bool) -> list[str]:
     lines = [f"# metacut material for {stem}.obj", f"newmtl {stem}"]
     lines += ["Ka 1 1 1", "Kd 1 1 1", "Ks 0 0 0", "illum 1"]
     return [*lines, f"map_Kd {stem}.png"] if textured else lines
+
+
+def _piece_mtl_lines(stem: str, maps: dict[str, str]) -> list[str]:
+    """The ``capsule`` and ``cut_face`` materials; ``maps`` names the image of each that has
+    one (the others are plain colours)."""
+    lines = [f"# metacut materials for {stem}.obj"]
+    for name in MATERIAL_NAMES.values():
+        colour = (
+            CUT_FACE_COLOR if name == MATERIAL_NAMES[CUT_FACE] and name not in maps else "1 1 1"
+        )
+        lines += [f"newmtl {name}", "Ka 1 1 1", f"Kd {colour}", "Ks 0 0 0", "illum 1"]
+        if name in maps:
+            lines.append(f"map_Kd {maps[name]}")
+    return lines
 
 
 def _png_bytes(texture: np.ndarray) -> bytes:

@@ -1,7 +1,9 @@
-"""Exports: SOFA .sph spheres and textured OBJ, checked by reading them back as other tools do."""
+"""Exports: SOFA .sph spheres and textured OBJs (organ surfaces, pieces with cut faces), checked
+by reading them back as other tools do."""
 
 from __future__ import annotations
 
+import dataclasses
 import errno
 import os
 from pathlib import Path
@@ -12,8 +14,9 @@ import trimesh
 from PIL import Image
 
 from metacut.errors import MetacutError
-from metacut.io.export import read_sph, write_sph, write_surface_obj
-from metacut.io.surface_mesh import SurfaceMesh
+from metacut.io.export import read_sph, write_piece_obj, write_sph, write_surface_obj
+from metacut.io.surface_mesh import CAPSULE, CUT_FACE, SurfaceMesh
+from metacut.sim.cutting.pieces import PieceSurface
 from tests.conftest import SHARED_DATA
 
 LIVER_SPH = SHARED_DATA / "sofa" / "liver.sph"
@@ -264,4 +267,139 @@ def test_obj_export_refuses_bad_input(
 ) -> None:
     with pytest.raises(MetacutError, match=message):
         write_surface_obj(tmp_path / name, mesh)
+    assert list(tmp_path.iterdir()) == []
+
+
+def cut_piece(*, uvs: bool = True, images: bool = True, cut: bool = True) -> PieceSurface:
+    """The seamed icosphere as a piece: faces with x > 3 cm are cut faces (when ``cut``), with
+    a capsule texture and a smaller cut-face texture (when ``images``)."""
+    mesh = seamed_mesh(uvs=uvs, texture=images)
+    centres = mesh.vertices[mesh.faces].mean(axis=1)
+    materials = np.where(cut & (centres[:, 0] > 0.03), CUT_FACE, CAPSULE).astype(np.int64)
+    rng = np.random.default_rng(8)
+    return PieceSurface(
+        vertices=mesh.vertices + 1e-3,
+        rest_vertices=mesh.vertices,
+        faces=mesh.faces,
+        corner_uvs=mesh.corner_uvs,
+        face_materials=materials,
+        texture=mesh.texture,
+        cut_texture=rng.integers(0, 256, size=(4, 6, 3), dtype=np.uint8) if images else None,
+        source_vertices=np.arange(mesh.vertex_count),
+        source_faces=np.arange(mesh.face_count),
+    )
+
+
+def parse_obj(path: Path) -> dict[str, list[tuple[np.ndarray, np.ndarray | None]]]:
+    """Per ``usemtl`` group, each face's (3, 3) corner positions and (3, 2) corner UVs."""
+    vertices, uvs, groups, current = [], [], {}, None
+    for line in path.read_text().splitlines():
+        fields = line.split()
+        if not fields or fields[0].startswith("#"):
+            continue
+        if fields[0] == "v":
+            vertices.append([float(x) for x in fields[1:]])
+        elif fields[0] == "vt":
+            uvs.append([float(x) for x in fields[1:]])
+        elif fields[0] == "usemtl":
+            current = groups.setdefault(fields[1], [])
+        elif fields[0] == "f":
+            corners = [[int(i) - 1 for i in corner.split("/")] for corner in fields[1:]]
+            positions = np.array([vertices[c[0]] for c in corners])
+            uv = np.array([uvs[c[1]] for c in corners]) if len(corners[0]) == 2 else None
+            current.append((positions, uv))
+    return groups
+
+
+def test_piece_obj_groups_faces_by_material_with_exact_positions_and_uvs(tmp_path: Path) -> None:
+    piece = cut_piece()
+
+    written = write_piece_obj(piece, tmp_path / "piece_1.obj")
+    groups = parse_obj(written[0])
+
+    names = ["piece_1.obj", "piece_1.mtl", "piece_1.png", "piece_1_cut.png"]
+    assert written == [tmp_path / name for name in names]
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(names)
+    assert list(groups) == ["capsule", "cut_face"]
+    for name, code in (("capsule", CAPSULE), ("cut_face", CUT_FACE)):
+        faces = np.flatnonzero(piece.face_materials == code)
+        assert 0 < len(faces) == len(groups[name])
+        for face, (positions, uv) in zip(faces, groups[name], strict=True):
+            assert np.array_equal(positions, piece.vertices[piece.faces[face]])
+            assert np.array_equal(uv, piece.corner_uvs[face])
+    text = written[0].read_text()
+    distinct = np.unique(piece.corner_uvs.reshape(-1, 2), axis=0)
+    assert text.count("\nvt ") == len(distinct) and "\nvn " not in text
+
+
+def test_piece_obj_loads_in_trimesh_as_two_textured_materials(tmp_path: Path) -> None:
+    piece = cut_piece()
+
+    scene = trimesh.load(write_piece_obj(piece, tmp_path / "piece.obj")[0], process=False)
+
+    assert sorted(scene.geometry) == ["capsule", "cut_face"]
+    for name, code, image in (
+        ("capsule", CAPSULE, piece.texture),
+        ("cut_face", CUT_FACE, piece.cut_texture),
+    ):
+        part = scene.geometry[name]
+        faces = piece.faces[piece.face_materials == code]
+        assert len(part.faces) == len(faces)
+        assert np.array_equal(part.vertices[part.faces], piece.vertices[faces])
+        assert np.array_equal(
+            part.visual.uv[part.faces], piece.corner_uvs[piece.face_materials == code]
+        )
+        assert np.array_equal(np.asarray(part.visual.material.image), image)
+
+
+def test_piece_obj_mtl_names_both_materials(tmp_path: Path) -> None:
+    write_piece_obj(cut_piece(), tmp_path / "piece.obj")
+
+    lines = (tmp_path / "piece.mtl").read_text().splitlines()
+
+    capsule, cut = lines.index("newmtl capsule"), lines.index("newmtl cut_face")
+    assert "map_Kd piece.png" in lines[capsule:cut]
+    assert "map_Kd piece_cut.png" in lines[cut:]
+    with Image.open(tmp_path / "piece_cut.png") as image:
+        assert image.size == (6, 4)
+
+
+def test_piece_obj_without_cut_faces_uvs_or_images(tmp_path: Path) -> None:
+    piece = cut_piece(uvs=False, images=False, cut=False)
+
+    written = write_piece_obj(piece, tmp_path / "whole.obj")
+    groups = parse_obj(written[0])
+
+    assert written == [tmp_path / "whole.obj", tmp_path / "whole.mtl"]
+    assert list(groups) == ["capsule"] and len(groups["capsule"]) == len(piece.faces)
+    assert all(uv is None for _, uv in groups["capsule"])
+    mtl = written[1].read_text()
+    assert "map_Kd" not in mtl and "newmtl cut_face" in mtl  # a plain colour, ready for cuts
+
+
+def test_a_surface_mesh_without_materials_exports_as_capsule(tmp_path: Path) -> None:
+    mesh = seamed_mesh()
+
+    groups = parse_obj(write_piece_obj(mesh, tmp_path / "organ.obj")[0])
+
+    assert list(groups) == ["capsule"] and len(groups["capsule"]) == mesh.face_count
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"face_materials": np.full(80, 2)}, r"face materials \[2\] are unknown"),
+        ({"face_materials": np.zeros(79, dtype=np.int64)}, r"face_materials \(F,\), got .*\(79,\)"),
+        ({"faces": np.array([[0, 1, 42]])}, r"face indices must lie in 0\.\.41"),
+        ({"corner_uvs": np.full((80, 3, 2), np.inf)}, "non-finite vertex positions or UVs"),
+        ({"cut_texture": np.zeros((2, 2, 3))}, r"cut texture is float64 \(2, 2, 3\), expected"),
+    ],
+)
+def test_piece_obj_refuses_bad_input(tmp_path: Path, change: dict, message: str) -> None:
+    piece = cut_piece()
+    if "faces" in change:  # one face: the per-face arrays follow
+        change |= {"corner_uvs": piece.corner_uvs[:1], "face_materials": piece.face_materials[:1]}
+
+    with pytest.raises(MetacutError, match=message):
+        write_piece_obj(dataclasses.replace(piece, **change), tmp_path / "bad.obj")
     assert list(tmp_path.iterdir()) == []
