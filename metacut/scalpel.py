@@ -172,6 +172,9 @@ class Stroke:
         self.force = np.zeros(3)
         self.peak_nodes = 0
         self.first_frame = True
+        # the blade in rest coordinates at the press and after each frame: the sweep whose
+        # surface cut opens the skin at the finish
+        self.rest_polylines = [self.blade_rest]
 
     def frame(self, sim: Simulation) -> None:
         """This frame's cut, before the solver runs. An edit that fails leaves the region, the
@@ -204,6 +207,7 @@ class Stroke:
             self.force = np.zeros(3)
         self.blade_rest = rest
         self.blade_world = world
+        self.rest_polylines.append(rest)
 
     def _edit(self, sim: Simulation) -> tuple[np.ndarray, np.ndarray]:
         """Sweep the blade's ribbon and edit the region; returns the blade's rest and world
@@ -267,7 +271,12 @@ def end_stroke_stages(sim: Simulation, stroke: Stroke) -> Iterator[None]:
         sim.solver.refresh()
     yield
     finished = yield from finish_stages(
-        sim.organ, region, cutter.crosses, cutter.sweep.triangles.copy(), sim._rebind_vertices
+        sim.organ,
+        region,
+        cutter.crosses,
+        cutter.sweep.triangles.copy(),
+        sim._rebind_vertices,
+        lambda surface: sim._open_surface(surface, np.stack(stroke.rest_polylines)),
     )
     sim.solver.refresh()
     cutter.stroke += 1

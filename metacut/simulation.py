@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from collections.abc import Generator, Iterator, Sequence
 from dataclasses import dataclass, replace
 
@@ -17,8 +18,10 @@ import numpy as np
 from metacut.errors import SimulationError
 from metacut.geometry.regions import REGION_TYPES, Region, SurfaceSpot, held_material_stages
 from metacut.geometry.skin_binding import bind_skin
+from metacut.geometry.surface_cut import SurfaceCutError
 from metacut.geometry.surface_query import SurfaceQuery
 from metacut.geometry.swept_surface import SweptSurface
+from metacut.io.surface_mesh import SurfaceMesh
 from metacut.model.body import BodyModel, build_body
 from metacut.model.control import Control, ToolKind
 from metacut.model.material import Material
@@ -41,6 +44,7 @@ from metacut.sim.cutting.cutter import Cutter
 from metacut.sim.cutting.finish import Finished, cut_link_mask, finished_points
 from metacut.sim.cutting.node_region import NodeRegion
 from metacut.sim.cutting.pieces import Piece, body_pieces, with_surfaces
+from metacut.sim.cutting.skin_cut import SkinCut, cut_organ_surface
 from metacut.sim.skinning import (
     eval_skin,
     locality_order,
@@ -386,6 +390,8 @@ class Simulation:
         # a stroke whose finish lift(wait=False) handed to the coming frames, and its stages
         self._finishing: tuple[Stroke, Iterator[None], FinishUndo] | None = None
         self._surface_query: SurfaceQuery | None = None
+        self._query_surface: SurfaceMesh | None = None  # the surface _surface_query is of
+        self.surface_cut_failures = 0
         self.stroke_seconds: list[float] = []
         self.stroke_peak_nodes: list[int] = []
         # held material per pinned region, reused when a cut leaves its spheres as they were
@@ -438,6 +444,10 @@ class Simulation:
         self.model: BodyModel = self._free_model
         self.solver = prepared.solver
         surface = organ.surface
+        if self._surface_query is not None and surface is not self._query_surface:
+            # a cut changed the surface: its inside queries are for the new one
+            self._surface_query = SurfaceQuery(surface.vertices, surface.faces)
+        self._query_surface = surface
         self._faces = np.ascontiguousarray(surface.faces, dtype=np.int64)
         self._rest_vertices = np.ascontiguousarray(surface.vertices, dtype=np.float64)
         skin_indices = np.ascontiguousarray(organ.skin_sphere_indices, dtype=np.int64)
@@ -946,20 +956,40 @@ class Simulation:
             raise SimulationError(f"the cut organ did not settle: {problem}")
         self._skin()
 
-    def _rebind_vertices(self, organ: Organ, vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Skin binding of the rest ``vertices`` to ``organ``'s spheres that they see, neither
-        through the surface nor across a swept surface."""
+    def _rebind_vertices(
+        self, organ: Organ, positions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Skin binding of (M, 3) rest binding positions to ``organ``'s spheres that they see,
+        neither through the surface nor across a swept surface."""
         if self._surface_query is None:
             self._surface_query = SurfaceQuery(self._rest_vertices, self._faces)
         cutter = self._cutter
         return bind_skin(
-            self._rest_vertices[vertices],
+            positions,
             organ.sphere_centers,
             organ.sphere_radii,
             self._surface_query,
             max_spheres=organ.skin_sphere_indices.shape[1],
             blocked=None if cutter is None else cutter.crosses,
         )
+
+    def _open_surface(self, surface: SurfaceMesh, polylines: np.ndarray) -> SkinCut | None:
+        """``surface`` opened along a stroke's rest ``polylines`` and closed by cut faces
+        (``skin_cut.cut_organ_surface``). A cut the surface code cannot make consistent
+        leaves the surface as it is, with a warning (the volume is cut all the same)."""
+        if self._surface_query is None:
+            self._surface_query = SurfaceQuery(self._rest_vertices, self._faces)
+        try:
+            return cut_organ_surface(surface, polylines, self.node_spacing, self._surface_query)
+        except SurfaceCutError as error:
+            self.surface_cut_failures += 1
+            warnings.warn(
+                f"the skin was not opened along this stroke ({error}); the volume is cut, "
+                "the surface stays closed over the cut",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+            return None
 
     def pieces(self) -> list[Piece]:
         """The connected pieces of the organ (``metacut.sim.cutting.pieces.Piece``): the

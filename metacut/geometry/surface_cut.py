@@ -56,6 +56,9 @@ PUSH_FRACTION = 0.1
 JITTER = 1e-7
 JITTER_ATTEMPTS = 3
 
+#: Crossings closer than this fraction of the median surface edge are one point.
+MERGE_FRACTION = 1e-4
+
 #: Points closer than this (m, in rest or in sweep parameters) are one point.
 MERGE_DISTANCE = 1e-10
 
@@ -194,6 +197,7 @@ def cut_surface(
     polylines: np.ndarray,
     *,
     spacing: float,
+    query: SurfaceQuery | None = None,
 ) -> SurfaceCut | None:
     """Cut the closed surface along the sweep between ``polylines`` (module docstring).
 
@@ -202,6 +206,7 @@ def cut_surface(
         face_materials: (F,) int64. corner_uvs: (F, 3, 2) float64.
         polylines: (N + 1, B + 1, 3) the stroke's rest blade polylines, m.
         spacing: cut-face point spacing, m.
+        query: inside queries of this surface (built here when None).
 
     Returns:
         The cut surface, or None when the sweep does not meet the surface.
@@ -219,7 +224,7 @@ def cut_surface(
         if attempt:
             moved = polylines + JITTER * size * rng.standard_normal(polylines.shape)
         try:
-            return _cut_surface(vertices, faces, face_materials, corner_uvs, moved, spacing)
+            return _cut_surface(vertices, faces, face_materials, corner_uvs, moved, spacing, query)
         except SurfaceCutError:
             if attempt == JITTER_ATTEMPTS:
                 raise
@@ -233,6 +238,7 @@ def _cut_surface(
     corner_uvs: np.ndarray,
     polylines: np.ndarray,
     spacing: float,
+    query: SurfaceQuery | None,
 ) -> SurfaceCut | None:
     grid = sweep_grid(polylines)
     edge_len = np.linalg.norm(vertices[faces] - vertices[np.roll(faces, 1, axis=1)], axis=2)
@@ -244,7 +250,8 @@ def _cut_surface(
     if len(pairs) == 0:
         return None
     edges, face_edges = _edges(faces)
-    points = _crossings(pushed, faces, edges, face_edges, grid, pairs)
+    merge = MERGE_FRACTION * float(np.median(edge_len))
+    points = _crossings(pushed, faces, edges, face_edges, grid, pairs, merge)
     if points is None:
         return None
     segments = points.segments
@@ -258,7 +265,7 @@ def _cut_surface(
     all_uvs = np.concatenate([corner_uvs[keep], split.uvs])
     positions = np.concatenate([pushed, points.positions])
     curve_edges = segments[:, :2] + base
-    copies, sector_side, face_copy = _sectors(
+    copies, face_copy = _sectors(
         all_faces, curve_edges, base, len(points.positions), positions, segments, normals
     )
     # rewrite faces with their sector copies
@@ -267,7 +274,8 @@ def _cut_surface(
     vertex_count = base + len(points.positions) + copies.extra
     vertex_positions = np.concatenate([positions, positions[copies.source_of_extra]])
     # cut faces
-    query = SurfaceQuery(pushed, faces)
+    if query is None:
+        query = SurfaceQuery(vertices, faces)
     cut = _cut_faces(grid, points, query, spacing, pushed, faces)
     front_of = copies.front
     back_of = copies.back
@@ -505,8 +513,10 @@ def _crossings(
     face_edges: np.ndarray,
     grid: SweepGrid,
     pairs: np.ndarray,
+    merge: float,
 ) -> _Points | None:
-    """The edge and sweep points of the face/sweep-triangle pairs, and the curve segments."""
+    """The edge and sweep points of the face/sweep-triangle pairs, and the curve segments
+    (points within ``merge`` m made one)."""
     face, tri = pairs[:, 0], pairs[:, 1]
     # edge points: surface edge x sweep triangle
     e_ids = face_edges[face].ravel()
@@ -565,7 +575,45 @@ def _crossings(
     point_face = np.concatenate([edge_faces[e_key[:, 0], 0], g_key[:, 1]])
     on_edge = np.concatenate([e_key[:, 0], np.full(n_g, -1, dtype=np.int64)])
     edge_param = np.concatenate([e_s, np.zeros(n_g)])
-    return _Points(positions, params, point_face, on_edge, edge_param, segments.astype(np.int64))
+    points = _Points(positions, params, point_face, on_edge, edge_param, segments.astype(np.int64))
+    return _merged(points, merge)
+
+
+def _merged(points: _Points, distance: float) -> _Points:
+    """The points within ``distance`` of each other made one (an edge point where there is
+    one: a blade row crossing the surface at an edge gives an edge point and a sweep point at
+    the same place), the segments between them dropped."""
+    pairs = cKDTree(points.positions).query_pairs(distance, output_type="ndarray")
+    if len(pairs) == 0:
+        return points
+    n = len(points.positions)
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    _, labels = connected_components(graph, directed=False)
+    # representative: the cluster's edge point (sweep points sort after edge points)
+    rank = np.where(points.on_edge >= 0, 0, 1)
+    order = np.lexsort((np.arange(n), rank, labels))
+    first = np.ones(n, dtype=bool)
+    first[1:] = labels[order][1:] != labels[order][:-1]
+    representative = np.empty(labels.max() + 1, dtype=np.int64)
+    representative[labels[order][first]] = order[first]
+    edge_clusters = labels[points.on_edge >= 0]
+    if len(np.unique(edge_clusters)) != len(edge_clusters):
+        raise SurfaceCutError("two crossings of different surface edges nearly coincide")
+    kept = representative
+    new_index = np.full(n, -1, dtype=np.int64)
+    new_index[kept] = np.arange(len(kept))
+    remap = new_index[representative[labels]]
+    segs = points.segments.copy()
+    segs[:, :2] = remap[segs[:, :2]]
+    segs = segs[segs[:, 0] != segs[:, 1]]
+    return _Points(
+        points.positions[kept],
+        points.params[kept],
+        points.face[kept],
+        points.on_edge[kept],
+        points.edge_param[kept],
+        segs,
+    )
 
 
 def _edge_faces(face_edges: np.ndarray, edge_count: int) -> np.ndarray:
@@ -733,10 +781,10 @@ def _sectors(
     positions: np.ndarray,
     segments: np.ndarray,
     sweep_normals: np.ndarray,
-) -> tuple[_Copies, dict, dict]:
+) -> tuple[_Copies, dict[tuple[int, int], int]]:
     """Split the faces around each curve point into sectors at the curve's edges; each sector
-    gets a copy of the point. Returns the copies, each sector's side, and the face corners to
-    rewrite."""
+    gets a copy of the point (the most frontal keeps the point itself). Returns the copies
+    and the face corners to rewrite with them."""
     curve = {(min(a, b), max(a, b)): q for q, (a, b) in enumerate(curve_edges)}
     corner_face = np.repeat(np.arange(len(faces)), 3)
     corner_k = np.tile(np.arange(3), len(faces))
@@ -805,7 +853,7 @@ def _sectors(
         extra=len(extra_sources),
         source_of_extra=np.array(extra_sources, dtype=np.int64),
     )
-    return copies, {}, face_copy
+    return copies, face_copy
 
 
 # -- step 4: cut faces ------------------------------------------------------------------------

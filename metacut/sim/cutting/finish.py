@@ -21,9 +21,11 @@ from scipy.spatial import cKDTree
 from metacut.geometry import resphere
 from metacut.geometry.node_lattice import connected_pieces
 from metacut.geometry.sphere_graph import adjacency_csr, laplacian_rest
+from metacut.io.surface_mesh import SurfaceMesh
 from metacut.model.body import EXTENT_DISTANCE, POINTS_PER_SPHERE, TETRAHEDRON, BodyModel
 from metacut.model.organ import Organ
 from metacut.sim.cutting.node_region import NodeRegion, polar_rotations
+from metacut.sim.cutting.skin_cut import SkinCut, binding_positions
 
 #: Nodes whose displacement field places a new sphere's point.
 INTERPOLATION_NODES = 8
@@ -110,6 +112,7 @@ def finish_stages(
     crosses: Callable[[np.ndarray, np.ndarray], np.ndarray],
     sweep_triangles: np.ndarray,
     rebind: Callable[[Organ, np.ndarray], tuple[np.ndarray, np.ndarray]],
+    surface_cut: Callable[[SurfaceMesh], SkinCut | None] | None = None,
 ) -> Generator[None, None, Finished]:
     """The organ after the stroke whose nodes are in ``region``, in stages: the generator
     yields between them (each group's re-sphering, the new spheres' fit and links, the skin)
@@ -122,7 +125,11 @@ def finish_stages(
         region: its nodes and the edits made (the crossed spheres must already be absorbed).
         crosses: (starts, ends) -> bool mask of rest segments crossing any swept surface.
         sweep_triangles: (T, 3, 3) every swept triangle so far (rest), m.
-        rebind: (new organ, vertices to rebind) -> their skin indices and weights.
+        rebind: (new organ, (M, 3) rest binding positions, m) -> their skin indices and
+            weights.
+        surface_cut: the organ's surface -> the surface opened along the stroke and closed
+            by cut faces (``skin_cut.cut_organ_surface``), or None where it misses; None
+            keeps the surface as it is.
     """
     model = region.model
     s = region.lattice.spacing
@@ -225,9 +232,23 @@ def finish_stages(
         link_diagonals=_kept_diagonals(model.link_diagonals, organ.link_pairs, survivors, links),
     )
     yield
-    vertices = np.flatnonzero(lost.any(axis=1) | _bound_across(cut, crosses))
+    redo = lost.any(axis=1)
+    opened = None if surface_cut is None else surface_cut(organ.surface)
+    if opened is not None:
+        sources = opened.sources
+        old = np.maximum(sources, 0)
+        cut = replace(
+            cut,
+            surface=opened.surface,
+            skin_sphere_indices=np.where(sources[:, None] >= 0, cut.skin_sphere_indices[old], 0),
+            skin_weights=np.where(sources[:, None] >= 0, cut.skin_weights[old], 0.0),
+        )
+        redo = np.where(sources >= 0, redo[old], True) | opened.rebind
+        yield
+    positions = binding_positions(cut.surface)
+    vertices = np.flatnonzero(redo | _bound_across(cut, positions, crosses))
     if vertices.size:
-        indices, weights = rebind(cut, vertices)
+        indices, weights = rebind(cut, positions[vertices])
         skin_indices = cut.skin_sphere_indices.copy()
         skin_weights = cut.skin_weights.copy()
         width = skin_indices.shape[1]
@@ -679,12 +700,15 @@ def _shells(links: np.ndarray, count: int) -> np.ndarray:
 
 
 def _bound_across(
-    organ: Organ, crosses: Callable[[np.ndarray, np.ndarray], np.ndarray]
+    organ: Organ,
+    positions: np.ndarray,
+    crosses: Callable[[np.ndarray, np.ndarray], np.ndarray],
 ) -> np.ndarray:
-    """(V,) bool vertices bound to a sphere whose centre they cannot see across a cut."""
+    """(V,) bool vertices (seen from their (V, 3) binding positions) bound to a sphere whose
+    centre they cannot see across a cut."""
     indices = organ.skin_sphere_indices
     weights = organ.skin_weights
-    vertices = np.repeat(organ.surface.vertices[:, None, :], indices.shape[1], axis=1)
+    vertices = np.repeat(positions[:, None, :], indices.shape[1], axis=1)
     centres = organ.sphere_centers[indices]
     used = weights > 0.0
     blocked = np.zeros(indices.shape, dtype=bool)
