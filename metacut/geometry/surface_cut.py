@@ -284,13 +284,12 @@ def _cut_surface(
     cut_params = []
     next_vertex = vertex_count
     if cut is not None:
-        tri, owner_point, cut_vertex_params, cut_vertex_positions, shared = cut
+        tri, corner_point, cut_vertex_params, cut_vertex_positions, shared = cut
         count = len(cut_vertex_params)
+        is_curve = np.zeros(count, dtype=bool)
+        is_curve[tri[corner_point >= 0]] = True
         front_ids = np.full(count, -1, dtype=np.int64)
         back_ids = np.full(count, -1, dtype=np.int64)
-        is_curve = owner_point >= 0
-        front_ids[is_curve] = front_of[owner_point[is_curve]]
-        back_ids[is_curve] = back_of[owner_point[is_curve]]
         loose = np.flatnonzero(~is_curve)
         front_ids[loose] = next_vertex + np.arange(len(loose))
         next_vertex += len(loose)
@@ -300,8 +299,10 @@ def _cut_surface(
         back_ids[doubled] = next_vertex + np.arange(len(doubled))
         next_vertex += len(doubled)
         new_vertices.append(cut_vertex_positions[doubled])
-        front = front_ids[tri]
-        back = back_ids[tri][:, ::-1]
+        on_curve = corner_point >= 0
+        point = np.maximum(corner_point, 0)
+        front = np.where(on_curve, front_of[point], front_ids[tri])
+        back = np.where(on_curve, back_of[point], back_ids[tri])[:, ::-1]
         cut_faces = [front, back]
         cut_params = [cut_vertex_params[tri], cut_vertex_params[tri][:, ::-1]]
     faces_out = np.concatenate([all_faces, *cut_faces]) if cut_faces else all_faces
@@ -480,6 +481,8 @@ class _Points(NamedTuple):
     positions: np.ndarray  # (P, 3) m
     params: np.ndarray  # (P, 2) sweep (u, v), m
     face: np.ndarray  # (P,) a surface face the point lies on (its own for a sweep point)
+    other_face: np.ndarray  # (P,) the edge's other face for an edge point, -1 otherwise
+    sweep_edge: np.ndarray  # (P,) the sweep edge of a sweep point (or merged into it), else -1
     on_edge: np.ndarray  # (P,) surface edge of an edge point, -1 for a sweep point
     edge_param: np.ndarray  # (P,) parameter from the edge's low vertex to its high one
     segments: np.ndarray  # (Q, 4) int64: point, point, surface face, sweep triangle
@@ -573,9 +576,20 @@ def _crossings(
         [owner_points[start], owner_points[start + 1], unique[:, 0], unique[:, 1]], axis=1
     )
     point_face = np.concatenate([edge_faces[e_key[:, 0], 0], g_key[:, 1]])
+    other_face = np.concatenate([edge_faces[e_key[:, 0], 1], np.full(n_g, -1, dtype=np.int64)])
     on_edge = np.concatenate([e_key[:, 0], np.full(n_g, -1, dtype=np.int64)])
     edge_param = np.concatenate([e_s, np.zeros(n_g)])
-    points = _Points(positions, params, point_face, on_edge, edge_param, segments.astype(np.int64))
+    sweep_edge = np.concatenate([np.full(n_e, -1, dtype=np.int64), g_key[:, 0]])
+    points = _Points(
+        positions,
+        params,
+        point_face,
+        other_face,
+        sweep_edge,
+        on_edge,
+        edge_param,
+        segments.astype(np.int64),
+    )
     return _merged(points, merge)
 
 
@@ -584,6 +598,14 @@ def _merged(points: _Points, distance: float) -> _Points:
     one: a blade row crossing the surface at an edge gives an edge point and a sweep point at
     the same place), the segments between them dropped."""
     pairs = cKDTree(points.positions).query_pairs(distance, output_type="ndarray")
+    if len(pairs) == 0:
+        return points
+    # only points on one face or on its edges (coincident copies of an earlier cut face,
+    # one per piece, stay apart)
+    faces_of = np.stack([points.face, points.other_face], axis=1)
+    a, b = faces_of[pairs[:, 0]], faces_of[pairs[:, 1]]
+    share = (a[:, :1] == b) | ((a[:, 1:] == b) & (a[:, 1:] >= 0))
+    pairs = pairs[share.any(axis=1)]
     if len(pairs) == 0:
         return points
     n = len(points.positions)
@@ -606,10 +628,19 @@ def _merged(points: _Points, distance: float) -> _Points:
     segs = points.segments.copy()
     segs[:, :2] = remap[segs[:, :2]]
     segs = segs[segs[:, 0] != segs[:, 1]]
+    # a cluster's sweep parameters and sweep edge are a sweep point's where it has one (they
+    # lie exactly on the sweep's edges, its boundary included)
+    params = points.params[kept].copy()
+    sweep_edge = points.sweep_edge[kept].copy()
+    swept = np.flatnonzero(points.sweep_edge >= 0)
+    params[remap[swept]] = points.params[swept]
+    sweep_edge[remap[swept]] = points.sweep_edge[swept]
     return _Points(
         points.positions[kept],
-        points.params[kept],
+        params,
         points.face[kept],
+        points.other_face[kept],
+        sweep_edge,
         points.on_edge[kept],
         points.edge_param[kept],
         segs,
@@ -675,6 +706,11 @@ def _split_faces(
     edge_points: dict[int, list[int]] = {}
     for p in np.flatnonzero(points.on_edge >= 0):
         edge_points.setdefault(int(points.on_edge[p]), []).append(int(p))
+        # both faces of the edge take the point, the one the curve does not enter too (a
+        # blade's end on the edge): no T-junction
+        for f in (points.face[p], points.other_face[p]):
+            if f >= 0:
+                by_face.setdefault(int(f), [])
     out_faces, out_parents, out_uvs = [], [], []
     point_uvs = np.zeros((len(points.positions), 2))
     for f, seg_ids in by_face.items():
@@ -886,7 +922,9 @@ def _cut_faces(
     # the sweep's boundary, split at the curve points on it
     u, v = grid.u, grid.v
     box = np.array([[u[0], v[0]], [u[-1], v[0]], [u[-1], v[-1]], [u[0], v[-1]]])
-    boundary_points = np.flatnonzero((points.on_edge < 0) & _on_box(params, box))
+    boundary_points = np.flatnonzero(
+        (points.sweep_edge >= 0) & grid.boundary[np.maximum(points.sweep_edge, 0)]
+    )
     nodes = _grid_boundary(u, v)
     ring = np.concatenate([nodes, params[boundary_points]])
     ring_ids = np.concatenate([np.full(len(nodes), -1), group[boundary_points]])
@@ -924,20 +962,88 @@ def _cut_faces(
     triangles = triangles[keep]
     if len(triangles) == 0:
         return None
+    labels = labels[keep]
     used = np.unique(triangles)
     local = np.full(len(xy_merged), -1, dtype=np.int64)
     local[used] = np.arange(len(used))
-    # curve point of each merged vertex (the first of its group)
-    merged_point = np.full(len(xy_merged), -1, dtype=np.int64)
-    merged_point[remap[:g_count]] = g_point
-    owner = merged_point[used]
+    vertex_group = np.full(len(xy_merged), -1, dtype=np.int64)
+    vertex_group[remap[:g_count]] = np.arange(g_count)
+    corner_point = _corner_points(
+        triangles, labels, vertex_group, group, points, grid, xy_merged, vertices, faces
+    )
     vertex_params = xy_merged[used]
     positions = sweep_points(grid, vertex_params)
-    positions[owner >= 0] = points.positions[owner[owner >= 0]]
     shared = np.zeros(len(used), dtype=bool)
     ring_vertices = np.unique(remap[new_ring])
     shared[np.isin(used, ring_vertices)] = True
-    return local[triangles], owner, vertex_params, positions, shared
+    return local[triangles], corner_point, vertex_params, positions, shared
+
+
+def _corner_points(
+    triangles: np.ndarray,
+    labels: np.ndarray,
+    vertex_group: np.ndarray,
+    group: np.ndarray,
+    points: _Points,
+    grid: SweepGrid,
+    xy: np.ndarray,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+) -> np.ndarray:
+    """(T, 3) the curve point at each corner of the kept cut-face triangles (-1 where none).
+
+    Where the sweep crosses an earlier cut face, the two coincident copies of that face (one
+    per piece) give two curve points at one (u, v): each region of the cut face takes the
+    copy on the surface component it lies in."""
+    corner_group = vertex_group[triangles]
+    members = np.argsort(group, kind="stable")
+    starts = np.searchsorted(group[members], np.arange(group.max() + 2))
+    sizes = np.diff(starts)
+    corner_point = np.where(corner_group >= 0, members[starts[np.maximum(corner_group, 0)]], -1)
+    doubled = (corner_group >= 0) & (sizes[np.maximum(corner_group, 0)] > 1)
+    if not doubled.any():
+        return corner_point
+    face_component = _face_components(faces, len(vertices))
+    point_component = face_component[points.face]
+    region_count = int(labels.max()) + 1
+    votes = np.zeros((region_count, int(face_component.max()) + 1))
+    single = (corner_group >= 0) & ~doubled
+    np.add.at(
+        votes,
+        (np.repeat(labels, 3).reshape(-1, 3)[single], point_component[corner_point[single]]),
+        1.0,
+    )
+    region_component = np.where(votes.max(axis=1) > 0, votes.argmax(axis=1), -1)
+    for region in np.intersect1d(np.flatnonzero(region_component < 0), labels):
+        inner = np.flatnonzero(labels == region)
+        centre = sweep_points(grid, xy[triangles[inner[0]]].mean(axis=0, keepdims=True))
+        winding = [
+            float(_winding(vertices, faces[face_component == c], centre))
+            for c in range(votes.shape[1])
+        ]
+        region_component[region] = int(np.argmax(winding))
+    for t, k in zip(*np.nonzero(doubled), strict=True):
+        g = corner_group[t, k]
+        candidates = members[starts[g] : starts[g + 1]]
+        match = candidates[point_component[candidates] == region_component[labels[t]]]
+        corner_point[t, k] = match[0] if len(match) else candidates[0]
+    return corner_point
+
+
+def _face_components(faces: np.ndarray, vertex_count: int) -> np.ndarray:
+    """(F,) connected component of each face (faces joined by shared vertices)."""
+    rows = np.repeat(faces[:, 0], 2)
+    cols = faces[:, 1:].ravel()
+    graph = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(vertex_count, vertex_count))
+    _, labels = connected_components(graph, directed=False)
+    return labels[faces[:, 0]].astype(np.int64)
+
+
+def _winding(vertices: np.ndarray, faces: np.ndarray, point: np.ndarray) -> float:
+    """Generalised winding number of a closed surface at one (1, 3) point (libigl)."""
+    import igl
+
+    return float(igl.winding_number(vertices, faces, point)[0])
 
 
 def _grid_boundary(u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -947,16 +1053,6 @@ def _grid_boundary(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     top = np.stack([u[::-1], np.full(len(u), v[-1])], axis=1)
     left = np.stack([np.full(len(v) - 2, u[0]), v[-2:0:-1]], axis=1)
     return np.concatenate([bottom, right, top, left])
-
-
-def _on_box(params: np.ndarray, box: np.ndarray) -> np.ndarray:
-    tol = 1e-9 * max(float(np.ptp(box[:, 0])), float(np.ptp(box[:, 1])), 1e-12)
-    return (
-        (np.abs(params[:, 0] - box[0, 0]) <= tol)
-        | (np.abs(params[:, 0] - box[1, 0]) <= tol)
-        | (np.abs(params[:, 1] - box[0, 1]) <= tol)
-        | (np.abs(params[:, 1] - box[2, 1]) <= tol)
-    )
 
 
 def _box_parameter(params: np.ndarray, box: np.ndarray) -> np.ndarray:
