@@ -78,11 +78,17 @@ def _parser() -> argparse.ArgumentParser:
     export.add_argument("--sph", help="SOFA .sph sphere file to write")
     export.add_argument("--obj", help="OBJ surface (+ MTL, PNG texture) to write")
 
-    demo = sub.add_parser("demo", help="the main job: build the default organ and write its files")
+    demo = sub.add_parser(
+        "demo",
+        help="the main job: a scripted dissection of the default organ on a table (pieces, cut "
+        "organ, metrics.json, rendered frames)",
+    )
     demo.add_argument("--out", default="out", help="output folder (default ./out)")
-    demo.add_argument("--spheres", type=int, default=500)
-    demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--quiet", action="store_true")
+    demo.add_argument(
+        "--spheres", type=int, default=500, help="target sphere count of the organ (default 500)"
+    )
+    demo.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    demo.add_argument("--quiet", action="store_true", help="no progress bars and no summary")
 
     run = sub.add_parser(
         "run", help="run a scenario file headless: metrics.csv, summary.json, final surface OBJ"
@@ -118,6 +124,9 @@ def _parser() -> argparse.ArgumentParser:
     )
     view.add_argument("--spheres", action="store_true", help="show the spheres at their radii")
     view.add_argument("--links", action="store_true", help="show the links between the points")
+    view.add_argument(
+        "--sweeps", action="store_true", help="show the surfaces the scalpel has swept (W live)"
+    )
     view.add_argument(
         "--no-surface", action="store_true", help="hide the surface (to see the spheres, links)"
     )
@@ -194,19 +203,28 @@ def _cmd_export(args: argparse.Namespace) -> None:
 
 
 def _cmd_demo(args: argparse.Namespace) -> None:
-    from metacut.model.builder import build_organ
+    from metacut.demo import run_demo
 
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    organ = build_organ(None, spheres=args.spheres, seed=args.seed, quiet=args.quiet)
-    _write_outputs(
-        organ,
-        str(out / "default.organ"),
-        report=str(out / "report.json"),
-        sph=str(out / "default.sph"),
-        obj=str(out / "default.obj"),
-        quiet=args.quiet,
+    metrics = run_demo(out, spheres=args.spheres, seed=args.seed, progress=not args.quiet)
+    if args.quiet:
+        return
+    frames = metrics["frames"]
+    before, after = metrics["before"], metrics["after"]
+    finishes = ", ".join(f"{stroke['finish_s']:.3g} s" for stroke in metrics["strokes"])
+    print(
+        f"demo: {len(frames)} frames ({frames[-1]['time_s']:.3g} s simulated) in "
+        f"{metrics['wall_time_s']:.3g} s; stroke finish {finishes or '-'}"
     )
+    for index, piece in enumerate(metrics["pieces"]):
+        role = "cut off" if index == metrics["cut_off_piece"] else "rest"
+        place = "on the table" if piece["on_table"] else "off the table"
+        print(f"  piece {index} ({role}): {piece['mass_kg']:.4g} kg, {place}")
+    print(
+        f"  mass {before['mass_kg']:.6g} -> {after['mass_kg']:.6g} kg, surface volume "
+        f"{before['volume_m3']:.4g} -> {after['volume_m3']:.4g} m^3"
+    )
+    print(f"wrote {len(metrics['outputs'])} files to {out}: " + ", ".join(metrics["outputs"]))
 
 
 def _cmd_run(args: argparse.Namespace) -> None:
@@ -263,7 +281,7 @@ def _cmd_view(args: argparse.Namespace) -> None:
     # Refuse early, before the organ is built, where no window or offscreen backend can be had.
     import_polyscope()
     init_backend(offscreen=args.screenshot is not None, window_size=size)
-    sim, driver, grasper = _view_simulation(args)
+    sim, driver, grasper, scalpel = _view_simulation(args)
     if args.screenshot is not None:
         frames = VIEW_SCREENSHOT_FRAMES if args.frames is None else args.frames
         play(sim, ViewerNull(check=False), frames=frames, driver=driver)
@@ -274,6 +292,7 @@ def _cmd_view(args: argparse.Namespace) -> None:
             show_surface=not args.no_surface,
             show_spheres=args.spheres,
             show_links=args.links,
+            show_sweeps=args.sweeps,
             surface_opacity=args.opacity,
         )
         print(f"wrote {path} ({size[0]}x{size[1]} px, frame {sim.frame}, t = {sim.time:.3f} s)")
@@ -283,9 +302,11 @@ def _cmd_view(args: argparse.Namespace) -> None:
         show_surface=not args.no_surface,
         show_spheres=args.spheres,
         show_links=args.links,
+        show_sweeps=args.sweeps,
         surface_opacity=args.opacity,
         paused=args.paused,
         grasper=grasper,
+        scalpel=scalpel,
     )
     play(sim, viewer, frames=args.frames, driver=driver)
 
@@ -301,12 +322,13 @@ def _window_size(text: str) -> tuple[int, int]:
     return int(width), int(height)
 
 
-def _view_simulation(args: argparse.Namespace) -> tuple[Any, Any, Any]:
+def _view_simulation(args: argparse.Namespace) -> tuple[Any, Any, Any, Any]:
     """The simulation to view, the driver of its instruments (None: the mouse) and the grasper
-    the mouse drags (None: a scenario drives the instruments).
+    and scalpel the mouse drives (None: a scenario drives the instruments).
 
     Without a scenario the organ hangs from its highest tenth (as a liver from its ligaments)
-    over a table at its lowest point, with one grasper 2 cm above it for the mouse.
+    over a table at its lowest point, with a grasper 2 cm above it and a scalpel 3 cm to its
+    right for the mouse.
     """
     from metacut.model.organ import load_organ
     from metacut.simulation import Simulation
@@ -316,8 +338,9 @@ def _view_simulation(args: argparse.Namespace) -> tuple[Any, Any, Any]:
 
         scenario = load_scenario(args.scenario)
         sim, driver = _scenario_simulation(scenario)
-        grasper = None if sim.tools else sim.add_grasper(jaw_radius=0.01)
-        return sim, driver, grasper
+        if sim.tools:
+            return sim, driver, None, None
+        return sim, driver, sim.add_grasper(jaw_radius=0.01), sim.add_scalpel()
     if args.organ is None:
         import metacut
 
@@ -331,7 +354,8 @@ def _view_simulation(args: argparse.Namespace) -> tuple[Any, Any, Any]:
     sim.set_table(float(low[1]) - 0.001)
     above = [0.5 * (low[0] + high[0]), high[1] + 0.02, 0.5 * (low[2] + high[2])]
     grasper = sim.add_grasper(jaw_radius=0.01, position=above)
-    return sim, None, grasper
+    beside = [high[0] + 0.03, 0.5 * (low[1] + high[1]), 0.5 * (low[2] + high[2])]
+    return sim, None, grasper, sim.add_scalpel(position=beside)
 
 
 def _hang_from_top(sim: Any) -> None:

@@ -1,11 +1,9 @@
-"""The metacut command: build, inspect, export, demo, and user errors without tracebacks."""
+"""The metacut command: build, inspect, export, and user errors without tracebacks (the demo:
+tests/test_demo.py)."""
 
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 
@@ -72,24 +70,3 @@ def test_wrong_file_given_to_inspect(tmp_path, capsys):
     fake.write_text("{}")
     assert main(["inspect", str(fake)]) == 2
     assert "not a readable zip archive" in capsys.readouterr().err
-
-
-def test_console_script_runs_the_default_demo(tmp_path):
-    """The README's main job, end to end in a fresh process (a small sphere count for speed)."""
-    out = tmp_path / "out"
-    result = subprocess.run(
-        [sys.executable, "-m", "metacut", "demo", "--out", str(out), "--spheres", "120"],
-        capture_output=True, text=True, timeout=600, check=False,
-    )  # fmt: skip
-    assert result.returncode == 0, result.stderr
-    assert "coverage" in result.stdout
-    names = sorted(p.name for p in Path(out).iterdir())
-    assert names == [
-        "default.mtl",
-        "default.obj",
-        "default.organ",
-        "default.png",
-        "default.sph",
-        "report.json",
-    ]
-    assert json.loads((out / "report.json").read_text())["spheres"] == 120
