@@ -17,9 +17,11 @@ from typing import Any
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from metacut import cli
 from metacut.errors import SimulationError
+from metacut.io.surface_mesh import CAPSULE, CUT_FACE
 from metacut.viewer import (
     ViewerBase,
     ViewerError,
@@ -28,6 +30,14 @@ from metacut.viewer import (
     ViewerRequest,
     play,
 )
+from metacut.viewer.surface_texture import (
+    MATERIAL_COLORS,
+    atlas_corner_uvs,
+    face_materials,
+    material_images,
+    texture_atlas,
+)
+from metacut.viewer.sweep_view import SWEEP_MAPPING_SPHERES, bind_to_spheres
 from metacut.viewer.viewer_polyscope import SURFACE_NAME, import_polyscope, ray_plane_intersection
 
 REPO = Path(__file__).resolve().parents[2]
@@ -451,3 +461,70 @@ def test_screenshot_falls_back_to_a_private_xvfb(small_organ_file, tmp_path):
     assert result.returncode == 0, result.stderr
     assert "Traceback" not in result.stderr and "fatal IO error" not in result.stderr
     assert_organ_picture(out, (320, 240))
+
+
+# -- the cut faces' texture atlas and the swept surfaces' binding -------------------------------
+
+
+def test_texture_atlas_puts_each_material_in_its_own_box():
+    capsule = np.arange(4 * 8 * 3, dtype=np.uint8).reshape(4, 8, 3)
+    cut = np.full((2, 2, 3), (40, 200, 60), dtype=np.uint8)
+    atlas = texture_atlas(material_images((capsule, cut)))
+    assert atlas.image.shape == (4, 10, 3) and atlas.image.dtype == np.float32
+    corner_uvs = np.array(
+        [
+            [[0.1, 0.1], [0.6, 0.9], [0.9, 0.4]],  # capsule
+            [[0.2, 0.2], [0.8, 0.2], [0.5, 0.8]],  # cut
+            [[1.1, 0.1], [1.6, 0.9], [1.9, 0.4]],  # capsule, one tile over (a tiled texture)
+        ]
+    )
+    materials = np.array([CAPSULE, CUT_FACE, CAPSULE])
+    uvs = atlas_corner_uvs(atlas, corner_uvs, materials).reshape(3, 3, 2)
+
+    def texel(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
+        """The texel at ``uv`` (v up, row 0 at the top), nearest-neighbour."""
+        height, width = image.shape[:2]
+        return image[
+            min(int((1.0 - uv[1]) * height), height - 1), min(int(uv[0] * width), width - 1)
+        ]
+
+    for face, material in enumerate(materials):
+        source = capsule if material == CAPSULE else cut
+        for corner in range(3):
+            expected = texel(source, corner_uvs[face, corner] % 1.0) / 255.0
+            assert np.allclose(texel(atlas.image, uvs[face, corner]), expected), (face, corner)
+
+    plain = texture_atlas(material_images((None, None)))  # no textures: the plain colours
+    centre = np.full((2, 3, 2), 0.5)
+    uvs = atlas_corner_uvs(plain, centre, np.array([CAPSULE, CUT_FACE])).reshape(2, 3, 2)
+    for material in (CAPSULE, CUT_FACE):
+        colour = texel(plain.image, uvs[material, 0])
+        assert np.allclose(colour, MATERIAL_COLORS[material], atol=1 / 255)
+
+
+def test_face_materials_are_checked_against_the_faces():
+    sim = SimpleNamespace(surface_face_materials=lambda: np.array([CAPSULE, 2]))
+    with pytest.raises(ViewerError, match=r"must be CAPSULE \(0\) or CUT_FACE \(1\), got 2"):
+        face_materials(sim, 2)
+    with pytest.raises(ViewerError, match=r"one material per face, shape \(3,\), got \(2,\)"):
+        face_materials(sim, 3)
+
+
+def test_sphere_binding_carries_points_with_a_rigid_motion():
+    # Every sphere moved by one rigid motion (Q, t): sum_k w_k (Q c_k + t + Q (p - c_k))
+    # = Q p + t, as the weights sum to 1, so the bound points move exactly by it.
+    rng = np.random.default_rng(3)
+    centres = rng.uniform(-0.05, 0.05, (30, 3))
+    points = rng.uniform(-0.04, 0.04, (50, 3))
+    binding = bind_to_spheres(points, cKDTree(centres), centres)
+    assert binding.spheres.shape == (50, SWEEP_MAPPING_SPHERES)
+    assert np.allclose(binding.weights.sum(axis=1), 1.0)
+    identity = np.repeat(np.eye(3)[None], 30, axis=0)
+    assert np.allclose(binding.positions(centres, identity), points, atol=1e-15)
+    angle = 0.7
+    q = np.array(
+        [[np.cos(angle), 0.0, np.sin(angle)], [0.0, 1.0, 0.0], [-np.sin(angle), 0.0, np.cos(angle)]]
+    )
+    t = np.array([0.01, -0.02, 0.03])
+    moved = binding.positions(centres @ q.T + t, np.repeat(q[None], 30, axis=0))
+    assert np.allclose(moved, points @ q.T + t, atol=1e-14)
