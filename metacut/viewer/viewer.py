@@ -45,12 +45,15 @@ class InstrumentView:
     """One instrument as drawn.
 
     Attributes:
-        kind: grasper (a ball of the jaw radius) or probe (a capsule).
+        kind: grasper (a ball of the jaw radius), probe (a capsule) or scalpel (its blade).
         position: (3,) float64, m: the tool tip.
         rotation: (3, 3) float64, tool frame to world (columns are the tool's axes).
-        radius: m: the jaw radius or the probe's shaft radius.
-        length: m: the probe's shaft length (0 for a grasper).
+        radius: m: the jaw radius or the probe's shaft radius (0 for a scalpel).
+        length: m: the probe's shaft length or the scalpel's blade length (0 for a grasper).
         closed: a grasper's jaws are closed.
+        pressed: a scalpel is pressed (cutting).
+        blade: (B, 3) float64, m: a scalpel's blade samples from its tip (``Scalpel.blade()``),
+            None for the other instruments.
     """
 
     kind: ToolKind
@@ -59,6 +62,8 @@ class InstrumentView:
     radius: float
     length: float = 0.0
     closed: bool = False
+    pressed: bool = False
+    blade: np.ndarray | None = None
 
     def shaft_end(self) -> np.ndarray:
         """(3,) m: the far end of a probe's shaft (the tip for a grasper)."""
@@ -99,6 +104,8 @@ class SceneArrays:
         }
         for index, tool in enumerate(self.instruments):
             arrays[f"instrument {index} position"] = tool.position
+            if tool.blade is not None:
+                arrays[f"instrument {index} blade"] = tool.blade
         return arrays
 
 
@@ -117,15 +124,18 @@ def scene_of(sim: Any) -> SceneArrays:
 
 
 def instrument_view(tool: Any) -> InstrumentView:
-    """How ``tool`` (a ``metacut.simulation.Grasper`` or ``Probe``) is drawn."""
+    """How ``tool`` (a ``metacut.simulation.Grasper``, ``Probe`` or ``Scalpel``) is drawn."""
     kind = ToolKind(int(tool.kind))
+    scalpel = kind == ToolKind.SCALPEL
     return InstrumentView(
         kind=kind,
         position=np.asarray(tool.position, dtype=np.float64),
         rotation=np.asarray(tool.rotation, dtype=np.float64),
         radius=float(tool.radius),
-        length=float(tool.length) if kind == ToolKind.PROBE else 0.0,
+        length=float(tool.length) if kind != ToolKind.GRASPER else 0.0,
         closed=bool(getattr(tool, "is_closed", False)),
+        pressed=scalpel and bool(tool.is_pressed),
+        blade=np.asarray(tool.blade(), dtype=np.float64) if scalpel else None,
     )
 
 

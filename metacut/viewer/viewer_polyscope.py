@@ -11,11 +11,24 @@ one, and a window on a private Xvfb server started for the render if ``Xvfb`` is
 (``apt-get install xvfb``). When none works it raises :class:`ViewerError` saying so.
 
 Controls of the live window (also in its panel): Space play/pause, N one step, R reset, O
-surface, S spheres, L links, G grab mode; a slider sets the surface's opacity. In grab mode the
-left mouse button grasps: pressing it over the organ moves the grasper to the point under the
-cursor and closes the jaws, dragging moves the grasper in the plane through it facing the
-camera, releasing opens the jaws (C latches them closed). Outside grab mode the mouse turns,
-pans and zooms the camera as usual in polyscope.
+surface, S spheres, L links, W swept surfaces, G grab mode, T the instrument the mouse drives
+(grasper or scalpel); a slider sets the surface's opacity. In grab mode the left mouse button
+drives that instrument and the mouse no longer turns the camera. The grasper: pressing the button
+over the organ moves it to the point under the cursor and closes the jaws, dragging moves it in
+the plane through it facing the camera, releasing opens the jaws (C latches them closed). The
+scalpel: pressing over the organ turns the blade along the ray under the cursor with its tip
+sunk ``BLADE_DEPTH_FRACTION`` of its length below the point clicked, and presses it (a stroke
+starts); dragging moves the blade in the plane through its tip facing the camera, cutting;
+releasing lifts it, and the cut finishes over the coming frames (``Scalpel.lift(wait=False)``).
+Outside grab mode the mouse turns, pans and zooms the camera as usual in polyscope.
+
+What a cut shows. The surface is the simulation's (``sim.surface_faces()``): once a stroke's
+finish opens the skin and adds the cut faces, the viewer registers the surface again (its counts
+changed) with both materials textured through one atlas (:mod:`metacut.viewer.surface_texture`),
+so the opening shows the cut texture. W shows the swept surfaces themselves, the scalpel's
+ribbons, carried from rest coordinates into the deformed organ by the nearest spheres
+(:mod:`metacut.viewer.sweep_view`); inside an opaque organ they show only through a cut or with
+the surface see-through (lower its opacity) or hidden (O).
 """
 
 from __future__ import annotations
@@ -36,7 +49,17 @@ import numpy as np
 
 from metacut.errors import SimulationError
 from metacut.model.control import ToolKind
+from metacut.viewer.surface_texture import (
+    MATERIAL_COLORS,
+    TextureAtlas,
+    atlas_corner_uvs,
+    face_materials,
+    material_images,
+    texture_atlas,
+)
+from metacut.viewer.sweep_view import SweepView
 from metacut.viewer.viewer import (
+    InstrumentView,
     SceneArrays,
     ViewerBase,
     ViewerError,
@@ -52,12 +75,25 @@ SPHERES_NAME = "spheres"
 LINKS_NAME = "links"
 TOOLS_NAME = "instruments"
 SHAFTS_NAME = "probe shafts"
+SCALPEL_NAME = "scalpel"
+SWEEPS_NAME = "swept surfaces"
+
+TOOL_NAMES = {ToolKind.GRASPER: "grasper", ToolKind.PROBE: "probe", ToolKind.SCALPEL: "scalpel"}
 
 SPHERE_COLOR = (0.95, 0.78, 0.30)
 LINK_COLOR = (0.20, 0.25, 0.35)
 OPEN_COLOR = (0.20, 0.75, 0.35)
 CLOSED_COLOR = (0.90, 0.20, 0.20)
-PLAIN_SURFACE_COLOR = (0.80, 0.45, 0.42)
+BLADE_COLOR = (0.60, 0.63, 0.68)
+SWEEP_COLOR = (0.25, 0.45, 0.85)
+
+BLADE_RADIUS = 0.0008
+"""m: radius of the tube drawn along a scalpel's blade."""
+
+BLADE_DEPTH_FRACTION = 0.5
+"""Fraction of the blade's length that a mouse press on the organ sinks below the point
+clicked (the rest of the blade stands out toward the camera)."""
+
 MIN_SURFACE_OPACITY = 0.1
 """Lowest surface opacity the panel's slider offers (below 1 costs depth-peeling passes)."""
 
@@ -310,12 +346,18 @@ def _stop_xvfb() -> None:
 class ViewerPolyscope(ViewerBase):
     """The organ in a polyscope window (or offscreen), updated every frame.
 
-    Shows the skinned surface with its texture (plain colour without one; opaque or
-    see-through), the spheres at their radii and the links between material points (each
-    toggled), the instruments (a
-    grasper as a ball of its jaw radius, green open and red closed; a probe as a capsule) and
-    the table as polyscope's ground plane. Live, its panel has Play/Pause, Step and Reset, the
-    toggles, the frame, time and stage timers, and the grab mode (module docstring).
+    Shows the skinned surface with its two materials (the capsule's texture and the cut faces'
+    texture, side by side in one atlas; plain colours without them; opaque or see-through),
+    the spheres at their radii and the links between material points (each toggled), the
+    swept surfaces (toggled), the instruments (a grasper as a ball of its jaw radius, green
+    open and red closed; a probe as a capsule; a scalpel as its blade, grey lifted and red
+    pressed) and the table as polyscope's ground plane. Live, its panel has Play/Pause, Step
+    and Reset, the toggles, the frame, time and stage timers, and the mouse's instrument
+    (module docstring).
+
+    Each structure is registered again only when its own counts change (the surface after a
+    stroke's finish opens the skin and adds cut faces, the body when a stroke starts or ends);
+    otherwise a frame only moves vertices and nodes.
     """
 
     def __init__(
@@ -326,20 +368,23 @@ class ViewerPolyscope(ViewerBase):
         show_surface: bool = True,
         show_spheres: bool = False,
         show_links: bool = False,
+        show_sweeps: bool = False,
         surface_opacity: float = 1.0,
         paused: bool = False,
         grasper: Any | None = None,
+        scalpel: Any | None = None,
     ) -> None:
         """Args:
         offscreen: render without a window (for :meth:`screenshot`); no GUI, always playing.
         window_size: (width, height) pixels.
-        show_surface, show_spheres, show_links: start with the surface / spheres / links
-            shown (hide the surface to see all the spheres or the links inside it).
+        show_surface, show_spheres, show_links, show_sweeps: start with the surface /
+            spheres / links / swept surfaces shown (hide the surface, or lower its opacity, to
+            see what lies inside it).
         surface_opacity: in [MIN_SURFACE_OPACITY, 1]; below 1 the surface is see-through
             (depth-peeled transparency: cheap on a GPU, slow in software rendering).
         paused: start paused (live only).
-        grasper: the instrument grab mode moves (a grasper of ``sim.tools``); None
-            disables grab mode (a scenario drives the tools).
+        grasper, scalpel: the instruments of ``sim.tools`` the mouse may drive (T switches
+            between them); None for both disables grab mode (a scenario drives the tools).
         """
         _check_window_size(window_size)
         if not MIN_SURFACE_OPACITY <= surface_opacity <= 1.0:
@@ -351,8 +396,11 @@ class ViewerPolyscope(ViewerBase):
         self.show_surface = show_surface
         self.show_spheres = show_spheres
         self.show_links = show_links
+        self.show_sweeps = show_sweeps
         self.playing = not paused
         self.grasper = grasper
+        self.scalpel = scalpel
+        self.mouse_tool: ToolKind | None = next(iter(self._mouse_tools()), None)
         self.backend = ""
         self.grab_mode = False
         self.grip_latched = False
@@ -360,7 +408,13 @@ class ViewerPolyscope(ViewerBase):
         self._ps: Any = None
         self._sim: Any = None
         self._scene: SceneArrays | None = None
-        self._counts: tuple[int, ...] = ()
+        self._surface_faces: np.ndarray | None = None
+        self._surface_vertex_count = -1
+        self._body_counts: tuple[int, ...] = ()
+        self._tool_kinds: tuple[ToolKind, ...] | None = None
+        self._atlas_sources: tuple[np.ndarray | None, ...] = ()
+        self._atlas: TextureAtlas | None = None
+        self._sweeps = SweepView()
         self._step_once = False
         self._reset = False
         self._dragging = False
@@ -381,7 +435,14 @@ class ViewerPolyscope(ViewerBase):
         ps.set_transparency_render_passes(TRANSPARENCY_PASSES)
         ps.set_background_color((1.0, 1.0, 1.0))
         self._sim = sim
-        self._register(scene_of(sim), sim)
+        self._surface_faces = None
+        self._body_counts = ()
+        self._tool_kinds = None
+        self._sweeps = SweepView()
+        scene = scene_of(sim)
+        self._show(scene, sim)
+        self._apply_visibility()
+        self._set_table(scene.table_height)
         self._home_view()
         if not self.offscreen:
             ps.set_user_callback(self._gui)
@@ -389,11 +450,7 @@ class ViewerPolyscope(ViewerBase):
     def update(self, sim: Any) -> None:
         """Draw ``sim``'s current frame; live, render it and handle the user's input."""
         self._sim = sim
-        scene = scene_of(sim)
-        if self._structure_counts(scene) != self._counts:
-            self._register(scene, sim)
-        else:
-            self._sync(scene)
+        self._show(scene_of(sim), sim)
         if not self.offscreen:
             self._ps.frame_tick()
 
@@ -422,7 +479,9 @@ class ViewerPolyscope(ViewerBase):
         return request
 
     def reset_done(self, sim: Any) -> None:
-        self._dragging = False
+        """Let go of the mouse's instrument (a pressed scalpel lifts), unlatch the grip."""
+        if self._dragging:
+            self._release()
         self.grip_latched = False
         self.message = ""
 
@@ -449,48 +508,87 @@ class ViewerPolyscope(ViewerBase):
 
     # scene
 
-    def _structure_counts(self, scene: SceneArrays) -> tuple[int, ...]:
-        return (
-            scene.surface_vertices.shape[0],
-            scene.surface_faces.shape[0],
+    def _show(self, scene: SceneArrays, sim: Any) -> None:
+        """Register each structure whose counts changed, move the others to this frame."""
+        self._scene = scene
+        if self._surface_changed(scene):
+            self._register_surface(scene, sim)
+        else:
+            self._ps.get_surface_mesh(SURFACE_NAME).update_vertex_positions(scene.surface_vertices)
+        counts = (
             scene.sphere_centers.shape[0],
             scene.point_positions.shape[0],
             scene.link_pairs.shape[0],
-            len(scene.instruments),
         )
+        if counts != self._body_counts:
+            self._body_counts = counts
+            self._register_body(scene)
+        else:
+            self._sync_body(scene)
+        kinds = tuple(tool.kind for tool in scene.instruments)
+        if kinds != self._tool_kinds:
+            self._tool_kinds = kinds
+            self._register_instruments(scene)
+        else:
+            self._sync_instruments(scene)
+        self._show_sweeps(sim)
 
-    def _register(self, scene: SceneArrays, sim: Any) -> None:
-        """(Re-)register every structure (at begin, and after the topology changed)."""
-        ps = self._ps
-        ps.remove_all_structures()
-        self._counts = self._structure_counts(scene)
-        self._scene = scene
-        mesh = ps.register_surface_mesh(
+    def _surface_changed(self, scene: SceneArrays) -> bool:
+        """Whether the surface's topology differs from the registered one (the same faces
+        array, as a simulation hands out until a stroke's finish replaces it, is unchanged)."""
+        registered = self._surface_faces
+        faces = scene.surface_faces
+        if registered is None or scene.surface_vertices.shape[0] != self._surface_vertex_count:
+            return True
+        if faces is registered:
+            return False
+        return faces.shape != registered.shape or not np.array_equal(faces, registered)
+
+    def _register_surface(self, scene: SceneArrays, sim: Any) -> None:
+        """Register the surface with its materials: textured through one atlas of the capsule
+        and cut images when the surface has corner UVs, else a plain colour per material."""
+        self._surface_faces = scene.surface_faces
+        self._surface_vertex_count = scene.surface_vertices.shape[0]
+        face_count = scene.surface_faces.shape[0]
+        mesh = self._ps.register_surface_mesh(
             SURFACE_NAME, scene.surface_vertices, scene.surface_faces, smooth_shade=True
         )
         mesh.set_back_face_policy("custom")
         mesh.set_back_face_color((0.55, 0.20, 0.20))
-        surface = _organ_surface(sim)
-        corner_uvs = None if surface is None else surface.corner_uvs
-        texture = None if surface is None else surface.texture
-        if (
-            corner_uvs is not None
-            and texture is not None
-            and corner_uvs.shape[0] == scene.surface_faces.shape[0]
-        ):
-            mesh.add_parameterization_quantity(
-                "uv", corner_uvs.reshape(-1, 2), defined_on="corners", enabled=False
-            )
+        materials = face_materials(sim, face_count)
+        corner_uvs = sim.surface_corner_uvs()
+        if corner_uvs is not None and corner_uvs.shape == (face_count, 3, 2):
+            atlas = self._surface_atlas(sim)
+            uvs = atlas_corner_uvs(atlas, corner_uvs, materials)
+            mesh.add_parameterization_quantity("uv", uvs, defined_on="corners", enabled=False)
             mesh.add_color_quantity(
                 "texture",
-                texture[..., :3].astype(np.float32) / 255.0,
+                atlas.image,
                 defined_on="texture",
                 param_name="uv",
                 image_origin="upper_left",
                 enabled=True,
             )
         else:
-            mesh.set_color(PLAIN_SURFACE_COLOR)
+            mesh.add_color_quantity(
+                "material", MATERIAL_COLORS[materials], defined_on="faces", enabled=True
+            )
+        mesh.set_enabled(self.show_surface)
+        mesh.set_transparency(self.surface_opacity)
+
+    def _surface_atlas(self, sim: Any) -> TextureAtlas:
+        """The atlas of ``sim``'s capsule and cut images, kept while they are the same arrays
+        (a stroke's finish keeps the images, so re-registering the surface reuses it)."""
+        sources = tuple(sim.surface_textures())
+        if self._atlas is None or not all(
+            new is old for new, old in zip(sources, self._atlas_sources, strict=True)
+        ):
+            self._atlas = texture_atlas(material_images(sources))
+            self._atlas_sources = sources
+        return self._atlas
+
+    def _register_body(self, scene: SceneArrays) -> None:
+        ps = self._ps
         spheres = ps.register_point_cloud(
             SPHERES_NAME, scene.sphere_centers, color=SPHERE_COLOR, enabled=self.show_spheres
         )
@@ -508,32 +606,9 @@ class ViewerPolyscope(ViewerBase):
         )
         if scene.sphere_radii.size:
             links.set_radius(LINK_RADIUS_FRACTION * float(scene.sphere_radii.min()), relative=False)
-        self._register_instruments(scene)
-        self._apply_visibility()
-        self._set_table(scene.table_height)
 
-    def _register_instruments(self, scene: SceneArrays) -> None:
+    def _sync_body(self, scene: SceneArrays) -> None:
         ps = self._ps
-        tools = scene.instruments
-        if not tools:
-            return
-        positions = np.array([tool.position for tool in tools])
-        cloud = ps.register_point_cloud(TOOLS_NAME, positions)
-        cloud.add_scalar_quantity("radius", np.array([tool.radius for tool in tools]))
-        cloud.set_point_radius_quantity("radius", autoscale=False)
-        cloud.add_color_quantity("state", _tool_colors(tools), enabled=True)
-        probes = [tool for tool in tools if tool.kind == ToolKind.PROBE]
-        if probes:
-            nodes = np.array([[tool.position, tool.shaft_end()] for tool in probes]).reshape(-1, 3)
-            edges = np.arange(nodes.shape[0]).reshape(-1, 2)
-            shafts = ps.register_curve_network(SHAFTS_NAME, nodes, edges, color=OPEN_COLOR)
-            shafts.set_radius(float(probes[0].radius), relative=False)
-
-    def _sync(self, scene: SceneArrays) -> None:
-        """Move the registered structures to this frame's arrays."""
-        ps = self._ps
-        self._scene = scene
-        ps.get_surface_mesh(SURFACE_NAME).update_vertex_positions(scene.surface_vertices)
         if self.show_spheres:
             spheres = ps.get_point_cloud(SPHERES_NAME)
             spheres.update_point_positions(scene.sphere_centers)
@@ -541,15 +616,70 @@ class ViewerPolyscope(ViewerBase):
             spheres.set_point_radius_quantity("radius", autoscale=False)
         if self.show_links:
             ps.get_curve_network(LINKS_NAME).update_node_positions(scene.point_positions)
-        tools = scene.instruments
+
+    def _register_instruments(self, scene: SceneArrays) -> None:
+        ps = self._ps
+        if ps.has_point_cloud(TOOLS_NAME):
+            ps.remove_point_cloud(TOOLS_NAME)
+        for name in (SHAFTS_NAME, SCALPEL_NAME):
+            if ps.has_curve_network(name):
+                ps.remove_curve_network(name)
+        tools = _held_tools(scene)
+        if tools:
+            cloud = ps.register_point_cloud(TOOLS_NAME, np.array([tool.position for tool in tools]))
+            cloud.add_scalar_quantity("radius", np.array([tool.radius for tool in tools]))
+            cloud.set_point_radius_quantity("radius", autoscale=False)
+            cloud.add_color_quantity("state", _tool_colors(tools), enabled=True)
+        probes = _tools_of(scene, ToolKind.PROBE)
+        if probes:
+            nodes = _shaft_nodes(probes)
+            edges = np.arange(nodes.shape[0]).reshape(-1, 2)
+            shafts = ps.register_curve_network(SHAFTS_NAME, nodes, edges, color=OPEN_COLOR)
+            shafts.set_radius(float(probes[0].radius), relative=False)
+        scalpels = _tools_of(scene, ToolKind.SCALPEL)
+        if scalpels:
+            blades = ps.register_curve_network(
+                SCALPEL_NAME, _blade_nodes(scalpels), _blade_edges(scalpels)
+            )
+            blades.set_radius(BLADE_RADIUS, relative=False)
+            blades.add_color_quantity(
+                "state", _blade_colors(scalpels), defined_on="nodes", enabled=True
+            )
+
+    def _sync_instruments(self, scene: SceneArrays) -> None:
+        ps = self._ps
+        tools = _held_tools(scene)
         if tools:
             cloud = ps.get_point_cloud(TOOLS_NAME)
             cloud.update_point_positions(np.array([tool.position for tool in tools]))
             cloud.add_color_quantity("state", _tool_colors(tools), enabled=True)
-            probes = [tool for tool in tools if tool.kind == ToolKind.PROBE]
-            if probes:
-                nodes = np.array([[tool.position, tool.shaft_end()] for tool in probes])
-                ps.get_curve_network(SHAFTS_NAME).update_node_positions(nodes.reshape(-1, 3))
+        probes = _tools_of(scene, ToolKind.PROBE)
+        if probes:
+            ps.get_curve_network(SHAFTS_NAME).update_node_positions(_shaft_nodes(probes))
+        scalpels = _tools_of(scene, ToolKind.SCALPEL)
+        if scalpels:
+            blades = ps.get_curve_network(SCALPEL_NAME)
+            blades.update_node_positions(_blade_nodes(scalpels))
+            blades.add_color_quantity(
+                "state", _blade_colors(scalpels), defined_on="nodes", enabled=True
+            )
+
+    def _show_sweeps(self, sim: Any) -> None:
+        """The swept surfaces mapped into the world (only while shown: the mapping costs)."""
+        ps = self._ps
+        vertices = self._sweeps.world_vertices(sim) if self.show_sweeps else np.zeros((0, 3))
+        if ps.has_surface_mesh(SWEEPS_NAME):
+            mesh = ps.get_surface_mesh(SWEEPS_NAME)
+            if vertices.shape[0] and mesh.n_vertices() == vertices.shape[0]:
+                mesh.update_vertex_positions(vertices)
+                return
+            ps.remove_surface_mesh(SWEEPS_NAME)
+        if not vertices.shape[0]:
+            return
+        faces = np.arange(vertices.shape[0], dtype=np.int64).reshape(-1, 3)
+        mesh = ps.register_surface_mesh(SWEEPS_NAME, vertices, faces, color=SWEEP_COLOR)
+        mesh.set_edge_width(1.0)
+        mesh.set_back_face_policy("identical")
 
     def _apply_visibility(self) -> None:
         ps = self._ps
@@ -562,7 +692,9 @@ class ViewerPolyscope(ViewerBase):
         ps.get_point_cloud(SPHERES_NAME).set_enabled(self.show_spheres)
         ps.get_curve_network(LINKS_NAME).set_enabled(self.show_links)
         if self._scene is not None:
-            self._sync(self._scene)
+            self._sync_body(self._scene)
+        if self._sim is not None:
+            self._show_sweeps(self._sim)
 
     def _set_table(self, height: float | None) -> None:
         ps = self._ps
@@ -610,17 +742,28 @@ class ViewerPolyscope(ViewerBase):
         changed_spheres, self.show_spheres = psim.Checkbox("spheres (S)", self.show_spheres)
         psim.SameLine()
         changed_links, self.show_links = psim.Checkbox("links (L)", self.show_links)
+        psim.SameLine()
+        changed_sweeps, self.show_sweeps = psim.Checkbox("swept surfaces (W)", self.show_sweeps)
         changed_opacity, self.surface_opacity = psim.SliderFloat(
             "surface opacity", self.surface_opacity, MIN_SURFACE_OPACITY, 1.0
         )
-        if changed_surface or changed_spheres or changed_links or changed_opacity:
+        if changed_surface or changed_spheres or changed_links or changed_sweeps or changed_opacity:
             self._apply_visibility()
-        if self.grasper is not None:
-            changed, grab = psim.Checkbox("grab with the mouse (G)", self.grab_mode)
+        tools = self._mouse_tools()
+        if tools:
+            changed, grab = psim.Checkbox("drive with the mouse (G)", self.grab_mode)
             if changed:
                 self._set_grab_mode(grab)
-            psim.SameLine()
-            _, self.grip_latched = psim.Checkbox("latch grip (C)", self.grip_latched)
+            for kind in tools:
+                psim.SameLine()
+                if psim.RadioButton(TOOL_NAMES[kind], self.mouse_tool == kind):
+                    self._select_tool(kind)
+            if len(tools) > 1:
+                psim.SameLine()
+                psim.TextUnformatted("(T)")
+            if self.grasper is not None and self.mouse_tool == ToolKind.GRASPER:
+                psim.SameLine()
+                _, self.grip_latched = psim.Checkbox("latch grip (C)", self.grip_latched)
         psim.Separator()
         psim.TextUnformatted(f"frame {sim.frame}   t = {sim.time:.3f} s")
         timers = getattr(sim, "timers", {}) or {}
@@ -629,10 +772,21 @@ class ViewerPolyscope(ViewerBase):
         psim.TextUnformatted(f"ms: {parts}  (total {total:.1f})")
         if self.grasper is not None:
             psim.TextUnformatted(f"grasper force {np.linalg.norm(_tool_force(self.grasper)):.3f} N")
+        if self.scalpel is not None:
+            psim.TextUnformatted(self._scalpel_status(sim))
         if self.message:
             psim.TextUnformatted(self.message)
-        if self.grasper is not None and self.grab_mode and not io.WantCaptureMouse:
+        if tools and self.grab_mode and not io.WantCaptureMouse:
             self._mouse(psim, io)
+
+    def _scalpel_status(self, sim: Any) -> str:
+        scalpel = self.scalpel
+        if scalpel.is_pressed:
+            force = np.linalg.norm(_tool_force(scalpel))
+            return f"scalpel pressed: cutting, resistance {force:.3f} N"
+        if getattr(sim, "finishing", False):
+            return "scalpel lifted: finishing the cut"
+        return "scalpel lifted"
 
     def _keys(self, psim: Any) -> None:
         if psim.IsKeyPressed(psim.ImGuiKey_Space):
@@ -642,24 +796,51 @@ class ViewerPolyscope(ViewerBase):
             self.playing = False
         if psim.IsKeyPressed(psim.ImGuiKey_R):
             self._reset = True
-        if psim.IsKeyPressed(psim.ImGuiKey_O):
-            self.show_surface = not self.show_surface
-            self._apply_visibility()
-        if psim.IsKeyPressed(psim.ImGuiKey_S):
-            self.show_spheres = not self.show_spheres
-            self._apply_visibility()
-        if psim.IsKeyPressed(psim.ImGuiKey_L):
-            self.show_links = not self.show_links
-            self._apply_visibility()
-        if self.grasper is not None:
-            if psim.IsKeyPressed(psim.ImGuiKey_G):
-                self._set_grab_mode(not self.grab_mode)
-            if psim.IsKeyPressed(psim.ImGuiKey_C):
-                self.grip_latched = not self.grip_latched
-                if self.grip_latched:
-                    self.grasper.close()
-                elif not self._dragging:
-                    self.grasper.open()
+        toggles = (
+            (psim.ImGuiKey_O, "show_surface"),
+            (psim.ImGuiKey_S, "show_spheres"),
+            (psim.ImGuiKey_L, "show_links"),
+            (psim.ImGuiKey_W, "show_sweeps"),
+        )
+        for key, name in toggles:
+            if psim.IsKeyPressed(key):
+                setattr(self, name, not getattr(self, name))
+                self._apply_visibility()
+        if not self._mouse_tools():
+            return
+        if psim.IsKeyPressed(psim.ImGuiKey_G):
+            self._set_grab_mode(not self.grab_mode)
+        if psim.IsKeyPressed(psim.ImGuiKey_T):
+            self._next_tool()
+        if self.grasper is not None and psim.IsKeyPressed(psim.ImGuiKey_C):
+            self.grip_latched = not self.grip_latched
+            if self.grip_latched:
+                self.grasper.close()
+            elif not (self._dragging and self.mouse_tool == ToolKind.GRASPER):
+                self.grasper.open()
+
+    # the mouse's instrument
+
+    def _mouse_tools(self) -> list[ToolKind]:
+        """The kinds of instrument the mouse can drive, in the order T steps through them."""
+        held = ((ToolKind.GRASPER, self.grasper), (ToolKind.SCALPEL, self.scalpel))
+        return [kind for kind, tool in held if tool is not None]
+
+    def _select_tool(self, kind: ToolKind) -> None:
+        """Drive ``kind`` with the mouse from now on (the one held till now is let go)."""
+        if kind not in self._mouse_tools():
+            raise ViewerError(f"no {TOOL_NAMES[kind]} to drive with the mouse in this view")
+        if kind != self.mouse_tool and self._dragging:
+            self._release()
+        self.mouse_tool = kind
+
+    def _next_tool(self) -> None:
+        tools = self._mouse_tools()
+        at = tools.index(self.mouse_tool) if self.mouse_tool in tools else -1
+        self._select_tool(tools[(at + 1) % len(tools)])
+
+    def _tool(self) -> Any:
+        return self.scalpel if self.mouse_tool == ToolKind.SCALPEL else self.grasper
 
     def _set_grab_mode(self, on: bool) -> None:
         self.grab_mode = on
@@ -668,27 +849,48 @@ class ViewerPolyscope(ViewerBase):
             self._release()
 
     def _mouse(self, psim: Any, io: Any) -> None:
-        """Grab mode: press to grasp (at the organ point under the cursor, if any), drag in the
-        plane through the grasper facing the camera, release to let go."""
-        ps = self._ps
+        """Grab mode: press to take hold of the instrument (see :meth:`_press`), drag in the
+        plane through its tip facing the camera, release to let go."""
         mouse = (float(io.MousePos[0]), float(io.MousePos[1]))
         if psim.IsMouseClicked(psim.ImGuiMouseButton_Left):
-            target = np.asarray(self.grasper.position, dtype=np.float64)
-            hit = ps.pick(screen_coords=mouse)
-            if hit.is_hit and hit.structure_name == SURFACE_NAME:
-                target = np.asarray(hit.position, dtype=np.float64)
-            camera = ps.get_view_camera_parameters()
-            self._drag_point = target
-            self._drag_normal = np.asarray(camera.get_look_dir(), dtype=np.float64)
-            self._dragging = True
-            self.grasper.move_to(target)
-            self.grasper.close()
+            self._press(mouse)
         elif self._dragging and psim.IsMouseDown(psim.ImGuiMouseButton_Left):
             target = self._drag_target(mouse)
             if target is not None:
-                self.grasper.move_to(target)
+                self._tool().move_to(target)
         elif self._dragging and psim.IsMouseReleased(psim.ImGuiMouseButton_Left):
             self._release()
+
+    def _press(self, mouse: tuple[float, float]) -> None:
+        """The grasper moves to the organ point under the cursor (if any) and closes. The
+        scalpel, over the organ, turns its blade along the ray under the cursor, sinks its tip
+        ``BLADE_DEPTH_FRACTION`` of its length below that point and presses (off the organ it
+        presses where it is)."""
+        ps = self._ps
+        hit = ps.pick(screen_coords=mouse)
+        point = None
+        if hit.is_hit and hit.structure_name == SURFACE_NAME:
+            point = np.asarray(hit.position, dtype=np.float64)
+        self._drag_normal = np.asarray(ps.get_view_camera_parameters().get_look_dir(), dtype=float)
+        tool = self._tool()
+        if self.mouse_tool == ToolKind.SCALPEL:
+            target = np.asarray(tool.position, dtype=np.float64)
+            if point is not None:
+                ray = np.asarray(ps.screen_coords_to_world_ray(mouse), dtype=np.float64)
+                ray /= np.linalg.norm(ray)
+                target = point + BLADE_DEPTH_FRACTION * float(tool.length) * ray
+                tool.move_to(target, rotation=blade_rotation(-ray, np.asarray(tool.rotation)))
+            try:
+                tool.press()
+            except SimulationError as error:
+                self.message = f"the scalpel cannot cut here: {error}"
+                return
+        else:
+            target = np.asarray(tool.position, dtype=np.float64) if point is None else point
+            tool.move_to(target)
+            tool.close()
+        self._drag_point = target
+        self._dragging = True
 
     def _drag_target(self, mouse: tuple[float, float]) -> np.ndarray | None:
         """Where the ray under the cursor meets the drag plane (None if it runs parallel)."""
@@ -699,8 +901,15 @@ class ViewerPolyscope(ViewerBase):
         return ray_plane_intersection(origin, direction, self._drag_point, self._drag_normal)
 
     def _release(self) -> None:
+        """Let go: the scalpel lifts (its cut finishes over the coming frames), the grasper
+        opens unless its grip is latched."""
         self._dragging = False
-        if not self.grip_latched:
+        if self.mouse_tool == ToolKind.SCALPEL:
+            try:
+                self.scalpel.lift(wait=False)
+            except SimulationError as error:
+                self.message = f"the cut could not finish: {error}"
+        elif not self.grip_latched:
             self.grasper.open()
 
 
@@ -728,7 +937,58 @@ def sphere_colors(count: int) -> np.ndarray:
     return value[:, None] * (1.0 - 0.45 * (1.0 - rgb))
 
 
-def _tool_colors(tools: tuple[Any, ...]) -> np.ndarray:
+def blade_rotation(axis: np.ndarray, previous: np.ndarray) -> np.ndarray:
+    """(3, 3) tool frame (columns x, y, z) whose +y is ``axis`` (the blade from its tip to its
+    back end) and whose z is the ``previous`` frame's z made perpendicular to it (its x where
+    the z runs along ``axis``), so the edge (-z) keeps facing the same way as far as it can."""
+    y = np.asarray(axis, dtype=np.float64)
+    y = y / np.linalg.norm(y)
+    z = previous[:, 2] - float(np.dot(previous[:, 2], y)) * y
+    if np.linalg.norm(z) < 1e-6:
+        z = previous[:, 0] - float(np.dot(previous[:, 0], y)) * y
+    z /= np.linalg.norm(z)
+    return np.column_stack([np.cross(y, z), y, z])
+
+
+def _held_tools(scene: SceneArrays) -> list[InstrumentView]:
+    """The graspers and probes (drawn as balls at their tips)."""
+    return [tool for tool in scene.instruments if tool.kind != ToolKind.SCALPEL]
+
+
+def _tools_of(scene: SceneArrays, kind: ToolKind) -> list[InstrumentView]:
+    return [tool for tool in scene.instruments if tool.kind == kind]
+
+
+def _shaft_nodes(probes: list[InstrumentView]) -> np.ndarray:
+    return np.array([[tool.position, tool.shaft_end()] for tool in probes]).reshape(-1, 3)
+
+
+def _blade_nodes(scalpels: list[InstrumentView]) -> np.ndarray:
+    return np.concatenate([tool.blade for tool in scalpels])
+
+
+def _blade_edges(scalpels: list[InstrumentView]) -> np.ndarray:
+    """(E, 2) consecutive samples of each blade joined."""
+    edges, first = [], 0
+    for tool in scalpels:
+        count = tool.blade.shape[0]
+        run = np.arange(first, first + count - 1)
+        edges.append(np.stack([run, run + 1], axis=1))
+        first += count
+    return np.concatenate(edges)
+
+
+def _blade_colors(scalpels: list[InstrumentView]) -> np.ndarray:
+    """(N, 3) per blade sample: red while its scalpel is pressed, steel grey lifted."""
+    return np.concatenate(
+        [
+            np.tile(CLOSED_COLOR if tool.pressed else BLADE_COLOR, (tool.blade.shape[0], 1))
+            for tool in scalpels
+        ]
+    )
+
+
+def _tool_colors(tools: list[InstrumentView]) -> np.ndarray:
     return np.array(
         [CLOSED_COLOR if tool.closed else OPEN_COLOR for tool in tools], dtype=np.float64
     )
@@ -742,12 +1002,6 @@ def _tool_force(tool: Any) -> np.ndarray:
         return np.zeros(3)
 
 
-def _organ_surface(sim: Any) -> Any | None:
-    """The organ's SurfaceMesh (for UVs and texture), if the simulation exposes it."""
-    organ = getattr(sim, "organ", None)
-    return getattr(organ, "surface", None)
-
-
 def save_screenshot(
     sim: Any,
     path: str | os.PathLike[str],
@@ -756,6 +1010,7 @@ def save_screenshot(
     show_surface: bool = True,
     show_spheres: bool = False,
     show_links: bool = False,
+    show_sweeps: bool = False,
     surface_opacity: float = 1.0,
 ) -> Path:
     """Render ``sim``'s current frame offscreen to ``path`` (PNG) and return the path.
@@ -770,6 +1025,7 @@ def save_screenshot(
         show_surface=show_surface,
         show_spheres=show_spheres,
         show_links=show_links,
+        show_sweeps=show_sweeps,
         surface_opacity=surface_opacity,
     )
     viewer.begin(sim)

@@ -22,6 +22,7 @@ from scipy.spatial import cKDTree
 from metacut import cli
 from metacut.errors import SimulationError
 from metacut.io.surface_mesh import CAPSULE, CUT_FACE
+from metacut.model.control import ToolKind
 from metacut.viewer import (
     ViewerBase,
     ViewerError,
@@ -37,8 +38,18 @@ from metacut.viewer.surface_texture import (
     material_images,
     texture_atlas,
 )
-from metacut.viewer.sweep_view import SWEEP_MAPPING_SPHERES, bind_to_spheres
-from metacut.viewer.viewer_polyscope import SURFACE_NAME, import_polyscope, ray_plane_intersection
+from metacut.viewer.sweep_view import SWEEP_MAPPING_SPHERES, bind_to_spheres, swept_triangles
+from metacut.viewer.viewer_polyscope import (
+    BLADE_DEPTH_FRACTION,
+    SCALPEL_NAME,
+    SURFACE_NAME,
+    SWEEPS_NAME,
+    TOOLS_NAME,
+    blade_rotation,
+    import_polyscope,
+    ray_plane_intersection,
+)
+from tests.viewer.cut_box import CAPSULE_RGB, CUT_RGB, CutBoxSim, box_organ, solid_image
 
 REPO = Path(__file__).resolve().parents[2]
 SMALL_SPHERES = 100
@@ -463,12 +474,116 @@ def test_screenshot_falls_back_to_a_private_xvfb(small_organ_file, tmp_path):
     assert_organ_picture(out, (320, 240))
 
 
-# -- the cut faces' texture atlas and the swept surfaces' binding -------------------------------
+# -- the scalpel, the cut faces and the swept surfaces -------------------------------------------
+
+
+class FakeScalpel:
+    """A scalpel's pose and its press / lift calls."""
+
+    kind = ToolKind.SCALPEL
+    length = 0.02
+
+    def __init__(self, *, refuse: str = "") -> None:
+        self.position = np.array([0.05, 0.0, 0.0])
+        self.rotation = np.eye(3)
+        self.is_pressed = False
+        self.refuse = refuse
+        self.log: list[str] = []
+
+    def move_to(self, position: Any, rotation: Any = None) -> None:
+        self.position = np.asarray(position, dtype=np.float64)
+        if rotation is not None:
+            self.rotation = np.asarray(rotation, dtype=np.float64)
+
+    def press(self) -> None:
+        if self.refuse:
+            raise SimulationError(self.refuse)
+        self.is_pressed = True
+        self.log.append("press")
+
+    def lift(self, wait: bool = True) -> None:
+        self.is_pressed = False
+        self.log.append(f"lift wait={wait}")
+
+
+def at(x: float, y: float) -> SimpleNamespace:
+    """imgui's io with the cursor at pixel (x, y)."""
+    return SimpleNamespace(MousePos=(x, y))
+
+
+def test_the_mouse_presses_drags_and_lifts_the_scalpel():
+    grasper, scalpel = FakeGrasper(), FakeScalpel()
+    viewer = ViewerPolyscope(grasper=grasper, scalpel=scalpel)
+    viewer._ps = FakePolyscope()
+    mouse = FakeMouse()
+    assert viewer.mouse_tool == ToolKind.GRASPER
+    viewer._set_grab_mode(True)
+    mouse.state = "clicked"
+    viewer._mouse(mouse, at(20.0, 0.0))
+    assert grasper.is_closed
+
+    viewer._next_tool()  # T while the grasper is held lets it go
+    assert viewer.mouse_tool == ToolKind.SCALPEL and not grasper.is_closed
+
+    # over the organ (hit at (0.02, 0, 0) on the ray from the eye at z = 1): the blade turns
+    # along the ray, its tip half its length beyond the point, and presses
+    mouse.state = "clicked"
+    viewer._mouse(mouse, at(20.0, 0.0))
+    ray = np.array([0.02, 0.0, -1.0]) / np.linalg.norm([0.02, 0.0, -1.0])
+    tip = np.array([0.02, 0.0, 0.0]) + BLADE_DEPTH_FRACTION * scalpel.length * ray
+    assert scalpel.log == ["press"] and np.allclose(scalpel.position, tip)
+    rotation = scalpel.rotation
+    assert np.allclose(rotation[:, 1], -ray)
+    assert np.allclose(rotation.T @ rotation, np.eye(3)) and np.isclose(np.linalg.det(rotation), 1)
+
+    # dragging moves the tip in the plane through it facing the camera (z = tip z)
+    mouse.state = "down"
+    viewer._mouse(mouse, at(30.0, -10.0))
+    reach = 1.0 - tip[2]  # from the eye at z = 1 down to the plane along the ray's -z
+    assert np.allclose(scalpel.position, [0.03 * reach, 0.01 * reach, tip[2]])
+    assert scalpel.is_pressed and np.allclose(scalpel.rotation, rotation)
+
+    mouse.state = "released"
+    viewer._mouse(mouse, at(30.0, -10.0))
+    assert scalpel.log == ["press", "lift wait=False"] and not scalpel.is_pressed
+
+    # a reset while cutting lifts the blade too
+    mouse.state = "clicked"
+    viewer._mouse(mouse, at(20.0, 0.0))
+    viewer.reset_done(None)
+    assert scalpel.log[-2:] == ["press", "lift wait=False"] and not viewer._dragging
+    viewer._next_tool()
+    assert viewer.mouse_tool == ToolKind.GRASPER
+
+
+def test_a_scalpel_that_cannot_cut_says_why_in_the_panel():
+    scalpel = FakeScalpel(refuse="another scalpel stroke is running; lift() that scalpel first")
+    viewer = ViewerPolyscope(scalpel=scalpel)
+    viewer._ps = FakePolyscope()
+    assert viewer.mouse_tool == ToolKind.SCALPEL
+    mouse = FakeMouse()
+    mouse.state = "clicked"
+    viewer._mouse(mouse, at(20.0, 0.0))
+    assert viewer.message == (
+        "the scalpel cannot cut here: another scalpel stroke is running; lift() that scalpel first"
+    )
+    assert not viewer._dragging
+    with pytest.raises(ViewerError, match="no grasper to drive with the mouse in this view"):
+        viewer._select_tool(ToolKind.GRASPER)
+
+
+def test_blade_rotation_keeps_the_edge_facing_the_same_way():
+    turned = blade_rotation(np.array([0.0, 0.0, 2.0]), np.eye(3))  # blade along +z now
+    assert np.allclose(turned[:, 1], [0.0, 0.0, 1.0])
+    assert np.allclose(turned[:, 2], [1.0, 0.0, 0.0])  # z ran along the axis: x is used
+    assert np.allclose(turned.T @ turned, np.eye(3)) and np.isclose(np.linalg.det(turned), 1)
+    tilted = blade_rotation(np.array([0.0, 1.0, 0.1]), np.eye(3))
+    assert tilted[2, 2] > 0.99  # z stays near the old z
 
 
 def test_texture_atlas_puts_each_material_in_its_own_box():
     capsule = np.arange(4 * 8 * 3, dtype=np.uint8).reshape(4, 8, 3)
-    cut = np.full((2, 2, 3), (40, 200, 60), dtype=np.uint8)
+    cut = solid_image(CUT_RGB, (2, 2))
     atlas = texture_atlas(material_images((capsule, cut)))
     assert atlas.image.shape == (4, 10, 3) and atlas.image.dtype == np.float32
     corner_uvs = np.array(
@@ -528,3 +643,224 @@ def test_sphere_binding_carries_points_with_a_rigid_motion():
     t = np.array([0.01, -0.02, 0.03])
     moved = binding.positions(centres @ q.T + t, np.repeat(q[None], 30, axis=0))
     assert np.allclose(moved, points @ q.T + t, atol=1e-14)
+
+
+@pytest.fixture(scope="module")
+def mock_polyscope() -> Any:
+    """polyscope in this process on its mock backend: structures register and keep their
+    buffers (read back below), nothing renders, no display or GPU is needed."""
+    ps = pytest.importorskip("polyscope")
+    if not ps.is_initialized():
+        ps.set_use_prefs_file(False)  # no .polyscope.ini in the working folder
+        ps.set_allow_headless_backends(True)
+        ps.init("openGL_mock")
+    return ps
+
+
+def buffer_rows(buffer: Any) -> np.ndarray:
+    """A polyscope buffer's values as rows."""
+    return np.array([buffer.get_value(i).as_tuple() for i in range(buffer.size())])
+
+
+def test_the_surface_registers_again_after_a_cut_with_the_cut_faces_textured(mock_polyscope):
+    ps = mock_polyscope
+    sim = CutBoxSim()
+    viewer = ViewerPolyscope(offscreen=True, window_size=(64, 64))
+    viewer.begin(sim)
+    mesh = ps.get_surface_mesh(SURFACE_NAME)
+    assert (mesh.n_vertices(), mesh.n_faces()) == (8, 12)
+    sim.cut()  # the finish opened the skin: more vertices and faces, the front ones cut faces
+    sim.step()
+    viewer.update(sim)
+    mesh = ps.get_surface_mesh(SURFACE_NAME)
+    assert (mesh.n_vertices(), mesh.n_faces()) == (26, 48)
+    assert np.allclose(buffer_rows(mesh.get_buffer("vertexPositions")), sim.surface_vertices())
+
+    # each corner's UV reads its material's colour in the uploaded atlas (row 0 at the top)
+    texture = mesh.get_quantity_buffer("texture", "colors")
+    width, height = texture.get_texture_size()[:2]
+    colours = buffer_rows(texture)
+    uvs = buffer_rows(mesh.get_quantity_buffer("uv", "coords")).reshape(-1, 3, 2)
+    materials = sim.surface_face_materials()
+    assert np.count_nonzero(materials == CUT_FACE) == 8  # the front's 2 faces, subdivided
+    for face, material in enumerate(materials):
+        expected = np.array(CUT_RGB if material == CUT_FACE else CAPSULE_RGB) / 255.0
+        for u, v in uvs[face]:
+            row, column = int((1.0 - v) * height), int(u * width)
+            assert np.allclose(colours[row * width + column], expected, atol=1e-6), face
+
+    # the next frame only moves the vertices
+    sim._vertices += [0.0, 0.01, 0.0]
+    viewer.update(sim)
+    moved = buffer_rows(ps.get_surface_mesh(SURFACE_NAME).get_buffer("vertexPositions"))
+    assert np.allclose(moved, sim.surface_vertices())
+    viewer.end()
+
+
+def test_screenshot_shows_the_cut_faces_in_the_cut_texture(offscreen_backend, tmp_path):
+    from PIL import Image
+
+    out = tmp_path / "cut.png"
+    code = (
+        "from tests.viewer.cut_box import CutBoxSim\n"
+        "from metacut.viewer.viewer_polyscope import save_screenshot\n"
+        "sim = CutBoxSim()\n"
+        "sim.cut()\n"
+        f"save_screenshot(sim, {str(out)!r}, window_size=(160, 120))\n"
+    )
+    result = run_python(code, env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert result.returncode == 0, result.stderr
+    image = np.asarray(Image.open(out).convert("RGB")).astype(int)
+    red, green, blue = image[..., 0], image[..., 1], image[..., 2]
+    cut = (green > red + 60) & (green > blue + 60)  # the front faces, in the cut texture
+    capsule = (red > green + 60) & (red > blue + 60)  # the top and side, in the capsule's
+    assert cut.mean() > 0.05, f"only {cut.mean():.1%} cut-coloured pixels"
+    assert capsule.mean() > 0.02, f"only {capsule.mean():.1%} capsule-coloured pixels"
+
+
+BOX_FRONT_Z = 0.01
+"""m: z of the front face of the 4 x 2 x 2 cm box organ."""
+
+
+@pytest.fixture(scope="module")
+def small_box_organ() -> Any:
+    return box_organ()
+
+
+class AimedPolyscope:
+    """The real polyscope seen through a stand-in camera at z = 1 looking down -z: pixel (x, y)
+    is the ray through (x, -y) mm on the box's front face, which picking hits."""
+
+    EYE = np.array([0.0, 0.0, 1.0])
+
+    def __init__(self, ps: Any) -> None:
+        self._ps = ps
+        self.camera = SimpleNamespace(
+            get_position=lambda: self.EYE, get_look_dir=lambda: np.array([0.0, 0.0, -1.0])
+        )
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._ps, name)
+
+    def get_view_camera_parameters(self) -> Any:
+        return self.camera
+
+    def screen_coords_to_world_ray(self, coords: Any) -> np.ndarray:
+        x, y = coords
+        ray = np.array([x * 1e-3, -y * 1e-3, BOX_FRONT_Z]) - self.EYE
+        return ray / np.linalg.norm(ray)
+
+    def pick(self, *, screen_coords: Any) -> Any:
+        x, y = screen_coords[0] * 1e-3, -screen_coords[1] * 1e-3
+        return SimpleNamespace(
+            is_hit=abs(x) <= 0.02 and abs(y) <= 0.01,
+            structure_name=SURFACE_NAME,
+            position=np.array([x, y, BOX_FRONT_Z]),
+        )
+
+
+class FakeKeys:
+    """imgui's key queries: the keys named (G, T, W...) are pressed this frame."""
+
+    def __init__(self, *names: str) -> None:
+        self.names = set(names)
+
+    def __getattr__(self, name: str) -> str:
+        if not name.startswith("ImGuiKey_"):
+            raise AttributeError(name)
+        return name.removeprefix("ImGuiKey_")
+
+    def IsKeyPressed(self, key: str) -> bool:  # noqa: N802 (imgui's name)
+        return key in self.names
+
+
+def test_a_mouse_stroke_cuts_the_box_and_the_view_follows(mock_polyscope, small_box_organ):
+    from metacut.geometry.regions import Box
+    from metacut.simulation import Simulation
+
+    ps = mock_polyscope
+    sim = Simulation(small_box_organ, gravity=(0.0, 0.0, 0.0), node_spacing=0.004)
+    sim.pin(region=Box([-1.0, -1.0, -1.0], [-0.015, 1.0, 1.0]))
+    grasper = sim.add_grasper(jaw_radius=0.005, position=[0.0, 0.03, 0.0])
+    scalpel = sim.add_scalpel(length=0.05, position=[0.03, 0.0, 0.03])
+    viewer = ViewerPolyscope(offscreen=True, window_size=(64, 64), grasper=grasper, scalpel=scalpel)
+    viewer.begin(sim)
+
+    def drawn_blade() -> np.ndarray:
+        return buffer_rows(ps.get_curve_network(SCALPEL_NAME).get_buffer("nodePositions"))
+
+    assert np.allclose(drawn_blade(), scalpel.blade())
+    assert ps.get_point_cloud(TOOLS_NAME).n_points() == 1  # the grasper's ball; the blade apart
+    viewer._ps = AimedPolyscope(ps)
+    viewer._keys(FakeKeys("G", "T"))  # grab mode; the mouse drives the scalpel
+    assert viewer.grab_mode and viewer.mouse_tool == ToolKind.SCALPEL
+    registered: list[int] = []
+    register_surface = viewer._register_surface
+    viewer._register_surface = lambda scene, s: (
+        registered.append(sim.frame),
+        register_surface(scene, s),
+    )
+
+    mouse = FakeMouse()
+    mouse.state = "clicked"
+    viewer._mouse(mouse, at(1.0, 0.0))  # on the front face, 1 mm right of the middle
+    assert scalpel.is_pressed
+    for y in (5.0, 10.0, 15.0, 20.0):  # down and out through the bottom (y = -1 cm)
+        mouse.state = "down"
+        viewer._mouse(mouse, at(1.0, y))
+        sim.step()
+        viewer.update(sim)
+        assert np.allclose(drawn_blade(), scalpel.blade())
+    assert scalpel.position[1] < -0.01
+    assert registered == []  # a stroke's frames move the surface, they do not register it
+    mouse.state = "released"
+    viewer._mouse(mouse, at(1.0, 20.0))
+    assert not scalpel.is_pressed and scalpel.strokes == 1
+    for _ in range(30):
+        sim.step()
+        viewer.update(sim)
+        if not sim.finishing:
+            break
+    assert not sim.finishing
+    mesh = ps.get_surface_mesh(SURFACE_NAME)
+    assert (mesh.n_vertices(), mesh.n_faces()) == (
+        sim.surface_vertices().shape[0],
+        sim.surface_faces().shape[0],
+    )
+    assert np.allclose(buffer_rows(mesh.get_buffer("vertexPositions")), sim.surface_vertices())
+    assert len(registered) <= 1  # once, when the finish changed the surface's counts
+
+    viewer._keys(FakeKeys("W"))  # the swept surfaces, carried into the world
+    swept = swept_triangles(sim)
+    sweeps = ps.get_surface_mesh(SWEEPS_NAME)
+    assert sweeps.n_faces() == swept.shape[0] > 0
+    viewer._keys(FakeKeys("W"))
+    assert not ps.has_surface_mesh(SWEEPS_NAME)
+    viewer.end()
+
+
+def test_the_live_panel_runs_with_the_scalpel_and_the_sweeps(offscreen_backend):
+    """The live window's panel and keys (real imgui, on the offscreen context a live viewer
+    reuses): three frames in grab mode with the scalpel, the swept surfaces shown."""
+    code = (
+        "from metacut.model.control import ToolKind\n"
+        "from metacut.simulation import Simulation\n"
+        "from metacut.viewer.viewer import play\n"
+        "from metacut.viewer.viewer_polyscope import ViewerPolyscope, init_backend\n"
+        "from tests.viewer.cut_box import box_organ\n"
+        "init_backend(offscreen=True, window_size=(320, 240))\n"
+        "sim = Simulation(box_organ(), gravity=(0.0, 0.0, 0.0))\n"
+        "viewer = ViewerPolyscope(\n"
+        "    window_size=(320, 240), grasper=sim.add_grasper(), scalpel=sim.add_scalpel(),\n"
+        "    show_sweeps=True,\n"
+        ")\n"
+        "viewer._select_tool(ToolKind.SCALPEL)\n"
+        "viewer.grab_mode = True\n"
+        "panels = []\n"
+        "gui = viewer._gui\n"
+        "viewer._gui = lambda: (panels.append(1), gui())\n"
+        "print(play(sim, viewer, frames=3), len(panels), repr(viewer.message))\n"
+    )
+    result = run_python(code, env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip().splitlines()[-1] == "3 4 ''"  # the panel drew every frame
