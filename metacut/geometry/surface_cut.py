@@ -240,6 +240,8 @@ def _cut_surface(
     spacing: float,
     query: SurfaceQuery | None,
 ) -> SurfaceCut | None:
+    if not np.any(polylines[1:] != polylines[:-1]):
+        return None  # the blade did not move: no sweep
     grid = sweep_grid(polylines)
     edge_len = np.linalg.norm(vertices[faces] - vertices[np.roll(faces, 1, axis=1)], axis=2)
     push = PUSH_FRACTION * float(np.median(edge_len))
@@ -909,21 +911,24 @@ def _cut_faces(
     none), their (u, v) and rest positions, and whether each lies on the sweep's boundary
     (shared by both sides); None when nothing of the sweep is inside."""
     segs = points.segments
-    # curve points, merged where they coincide in (u, v)
+    # the curve's points (on a segment), merged where they coincide in (u, v); a crossing
+    # whose segments merged away is no corner of a cut face
     params = points.params
-    group = _merge(params)
+    in_curve = np.zeros(len(params), dtype=bool)
+    in_curve[segs[:, :2].ravel()] = True
+    ids = np.flatnonzero(in_curve)
+    group = np.full(len(params), -1, dtype=np.int64)
+    group[ids] = _merge(params[ids])
     g_count = int(group.max()) + 1
     g_param = np.zeros((g_count, 2))
-    g_param[group] = params
-    g_point = np.full(g_count, -1, dtype=np.int64)
-    g_point[group] = np.arange(len(params))
+    g_param[group[ids]] = params[ids]
     curve = np.unique(np.sort(group[segs[:, :2]], axis=1), axis=0)
     curve = curve[curve[:, 0] != curve[:, 1]]
     # the sweep's boundary, split at the curve points on it
     u, v = grid.u, grid.v
     box = np.array([[u[0], v[0]], [u[-1], v[0]], [u[-1], v[-1]], [u[0], v[-1]]])
     boundary_points = np.flatnonzero(
-        (points.sweep_edge >= 0) & grid.boundary[np.maximum(points.sweep_edge, 0)]
+        in_curve & (points.sweep_edge >= 0) & grid.boundary[np.maximum(points.sweep_edge, 0)]
     )
     nodes = _grid_boundary(u, v)
     ring = np.concatenate([nodes, params[boundary_points]])
