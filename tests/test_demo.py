@@ -2,7 +2,7 @@
 
 One run of the full-size default organ (module fixture, about 30-50 s here) is checked for its
 files, its metrics and the outcome: two pieces of the organ's mass, the cut-off lobe on the
-table below where the grasper let it go.
+table below where the grasper let it go. Without a renderer the demo says so and draws nothing.
 """
 
 from __future__ import annotations
@@ -19,9 +19,7 @@ import trimesh
 from PIL import Image
 
 import metacut
-from metacut.demo import CUT_ORGAN_FILE, METRICS_FILE, RENDER_SIZE, SHOTS
-
-pytestmark = pytest.mark.slow
+from metacut.demo import CUT_ORGAN_FILE, METRICS_FILE, RENDER_SIZE, SHOTS, _Renderer
 
 STAGES = {"instruments", "solver", "skinning", "finishing"}
 FRAME_KEYS = {
@@ -53,6 +51,7 @@ def demo(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]
     return out, json.loads((out / METRICS_FILE).read_text()), result.stdout
 
 
+@pytest.mark.slow
 def test_every_file_is_written(demo: tuple[Path, dict[str, Any], str]) -> None:
     out, metrics, stdout = demo
 
@@ -75,6 +74,7 @@ def test_every_file_is_written(demo: tuple[Path, dict[str, Any], str]) -> None:
     assert "piece 1 (cut off)" in stdout and f"wrote {len(names)} files" in stdout
 
 
+@pytest.mark.slow
 def test_the_cut_organ_file_loads(demo: tuple[Path, dict[str, Any], str]) -> None:
     out, metrics, _ = demo
 
@@ -83,6 +83,7 @@ def test_the_cut_organ_file_loads(demo: tuple[Path, dict[str, Any], str]) -> Non
     assert organ.sphere_count == metrics["frames"][-1]["spheres"]
 
 
+@pytest.mark.slow
 def test_metrics_hold_frames_strokes_and_totals(demo: tuple[Path, dict[str, Any], str]) -> None:
     _, metrics, _ = demo
     frames = metrics["frames"]
@@ -104,6 +105,7 @@ def test_metrics_hold_frames_strokes_and_totals(demo: tuple[Path, dict[str, Any]
     assert metrics["warnings"] == []
 
 
+@pytest.mark.slow
 def test_two_pieces_keep_the_organs_mass(demo: tuple[Path, dict[str, Any], str]) -> None:
     _, metrics, _ = demo
     mass = metrics["organ"]["mass_kg"]
@@ -116,6 +118,7 @@ def test_two_pieces_keep_the_organs_mass(demo: tuple[Path, dict[str, Any], str])
     assert metrics["after"]["mass_kg"] == pytest.approx(mass, rel=1e-9)
 
 
+@pytest.mark.slow
 def test_the_cut_off_lobe_fell_onto_the_table(demo: tuple[Path, dict[str, Any], str]) -> None:
     _, metrics, _ = demo
     table = metrics["table_height_m"]
@@ -129,6 +132,7 @@ def test_the_cut_off_lobe_fell_onto_the_table(demo: tuple[Path, dict[str, Any], 
     assert fall > 0.03
 
 
+@pytest.mark.slow
 @pytest.mark.xfail(strict=False, reason="cut surface not yet closed")
 def test_exported_pieces_are_closed_and_rest_on_the_table(
     demo: tuple[Path, dict[str, Any], str],
@@ -143,3 +147,17 @@ def test_exported_pieces_are_closed_and_rest_on_the_table(
         assert mesh.is_watertight, f"piece {index}"
         assert -2e-3 < float(np.min(mesh.vertices[:, 1])) - table < 3e-3, f"piece {index}"
         assert mesh.volume == pytest.approx(piece["surface_volume_m3"], rel=1e-6)
+
+
+def test_without_a_renderer_it_says_so_in_one_line_and_draws_nothing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setitem(sys.modules, "polyscope", None)  # import polyscope fails
+
+    renderer = _Renderer(tmp_path, progress=True)
+    renderer.shot(None, 1, "uncut")
+
+    assert renderer.backend is None and "polyscope" in renderer.error
+    printed = capsys.readouterr().out.splitlines()
+    assert len(printed) == 1 and printed[0].startswith("metacut demo: no renderer")
+    assert renderer.files == [] and list(tmp_path.iterdir()) == []
