@@ -278,7 +278,7 @@ def _cut_surface(
     # cut faces
     if query is None:
         query = SurfaceQuery(vertices, faces)
-    cut = _cut_faces(grid, points, query, spacing, pushed, faces)
+    cut = _cut_faces(grid, points, query, spacing, pushed, faces, copies.front == copies.back)
     front_of = copies.front
     back_of = copies.back
     new_vertices = [vertex_positions]
@@ -318,6 +318,7 @@ def _cut_surface(
     new_cut = np.arange(len(all_faces), len(faces_out), dtype=np.int64)
     rim = np.concatenate([copies.front, copies.back])
     rim_point = np.concatenate([np.arange(len(copies.front))] * 2)
+    rim_point, rim = rim_point[rim >= 0], rim[rim >= 0]
     rim, first = np.unique(rim, return_index=True)
     rim_point = rim_point[first]
     return SurfaceCut(
@@ -592,7 +593,74 @@ def _crossings(
         edge_param,
         segments.astype(np.int64),
     )
-    return _merged(points, merge)
+    return _split_lone_segments(_without_kinks(_merged(points, merge), grid))
+
+
+def _split_lone_segments(points: _Points) -> _Points:
+    """A segment whose two ends are both the curve's ends (a blade corner poking through one
+    face) split at its midpoint: with one copy at each end, the opened slit would be a single
+    edge of four faces."""
+    segs = points.segments
+    degree = np.bincount(segs[:, :2].ravel(), minlength=len(points.positions))
+    lone = np.flatnonzero((degree[segs[:, 0]] == 1) & (degree[segs[:, 1]] == 1))
+    if lone.size == 0:
+        return points
+    a, b = segs[lone, 0], segs[lone, 1]
+    first = len(points.positions)
+    middle = first + np.arange(len(lone))
+    halves = np.concatenate(
+        [
+            np.stack([a, middle, segs[lone, 2], segs[lone, 3]], axis=1),
+            np.stack([middle, b, segs[lone, 2], segs[lone, 3]], axis=1),
+        ]
+    )
+    rest = np.delete(segs, lone, axis=0)
+    none = np.full(len(lone), -1, dtype=np.int64)
+    return _Points(
+        np.concatenate([points.positions, 0.5 * (points.positions[a] + points.positions[b])]),
+        np.concatenate([points.params, 0.5 * (points.params[a] + points.params[b])]),
+        np.concatenate([points.face, segs[lone, 2]]),
+        np.concatenate([points.other_face, none]),
+        np.concatenate([points.sweep_edge, none]),
+        np.concatenate([points.on_edge, none]),
+        np.concatenate([points.edge_param, np.zeros(len(lone))]),
+        np.concatenate([rest, halves]),
+    )
+
+
+def _without_kinks(points: _Points, grid: SweepGrid) -> _Points:
+    """The curve with its kinks inside faces (where an inner sweep edge crosses a face)
+    dropped: the two segments through such a point become one chord of the face. A kink of a
+    flat sweep lies on the chord, and kept, it made a cut-face triangle of three collinear
+    points; the chord lies within 1/8 of the face's size of the curve for a sweep that turns
+    less than 45 degrees across a face."""
+    inner = (points.sweep_edge >= 0) & (points.on_edge < 0)
+    inner &= ~grid.boundary[np.maximum(points.sweep_edge, 0)]
+    if not inner.any():
+        return points
+    segs = [list(map(int, row)) for row in points.segments]
+    alive = [True] * len(segs)
+    at: dict[int, list[int]] = {}
+    for q, (a, b, _, _) in enumerate(segs):
+        at.setdefault(a, []).append(q)
+        at.setdefault(b, []).append(q)
+    for p in np.flatnonzero(inner):
+        qs = [q for q in at.get(int(p), []) if alive[q]]
+        if len(qs) != 2 or segs[qs[0]][2] != segs[qs[1]][2]:
+            continue
+        q0, q1 = qs
+        a = segs[q0][0] if segs[q0][1] == p else segs[q0][1]
+        b = segs[q1][0] if segs[q1][1] == p else segs[q1][1]
+        if a == b:
+            continue
+        alive[q0] = alive[q1] = False
+        segs.append([a, b, segs[q0][2], segs[q0][3]])
+        alive.append(True)
+        q = len(segs) - 1
+        for end in (a, b):
+            at[end] = [r for r in at[end] if alive[r]] + [q]
+    kept = np.array([row for row, keep in zip(segs, alive, strict=True) if keep], dtype=np.int64)
+    return points._replace(segments=kept.reshape(-1, 4))
 
 
 def _merged(points: _Points, distance: float) -> _Points:
@@ -904,8 +972,10 @@ def _cut_faces(
     spacing: float,
     vertices: np.ndarray,
     faces: np.ndarray,
+    single: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
-    """The sweep's part inside the surface, triangulated in (u, v).
+    """The sweep's part inside the surface, triangulated in (u, v) (``single``: (P,) bool the
+    curve points with one copy, both sides').
 
     Returns (T, 3) CCW triangles over the cut-face points, each point's curve point (-1 if
     none), their (u, v) and rest positions, and whether each lies on the sweep's boundary
@@ -967,26 +1037,74 @@ def _cut_faces(
     triangles = triangles[keep]
     if len(triangles) == 0:
         return None
-    labels = labels[keep]
     used = np.unique(triangles)
     local = np.full(len(xy_merged), -1, dtype=np.int64)
     local[used] = np.arange(len(used))
     vertex_group = np.full(len(xy_merged), -1, dtype=np.int64)
     vertex_group[remap[:g_count]] = np.arange(g_count)
     corner_point = _corner_points(
-        triangles, labels, vertex_group, group, points, grid, xy_merged, vertices, faces
+        triangles, vertex_group, group, points, grid, xy_merged, vertices, faces
     )
     vertex_params = xy_merged[used]
-    positions = sweep_points(grid, vertex_params)
     shared = np.zeros(len(used), dtype=bool)
     ring_vertices = np.unique(remap[new_ring])
     shared[np.isin(used, ring_vertices)] = True
-    return local[triangles], corner_point, vertex_params, positions, shared
+    triangles, corner_point, vertex_params, shared = _split_shared_chords(
+        local[triangles], corner_point, vertex_params, shared, single
+    )
+    positions = sweep_points(grid, vertex_params)
+    return triangles, corner_point, vertex_params, positions, shared
+
+
+def _split_shared_chords(
+    triangles: np.ndarray,
+    corner_point: np.ndarray,
+    params: np.ndarray,
+    shared: np.ndarray,
+    single: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Split at its midpoint every inner edge between two vertices both sides share (on the
+    crack front, or a lip's end): its two copies would be one edge of four faces."""
+    corner_shared = np.where(corner_point >= 0, single[np.maximum(corner_point, 0)], False)
+    corner_shared |= (corner_point < 0) & shared[triangles]
+    edges = np.stack([triangles, np.roll(triangles, -1, axis=1)], axis=2).reshape(-1, 2)
+    both = (corner_shared & np.roll(corner_shared, -1, axis=1)).ravel()
+    keys = np.sort(edges[both], axis=1)
+    keys, counts = np.unique(keys, axis=0, return_counts=True)
+    chords = keys[counts == 2]
+    if len(chords) == 0:
+        return triangles, corner_point, params, shared
+    tris = triangles.tolist()
+    points = corner_point.tolist()
+    new_params = [params]
+    count = len(params)
+    for a, b in chords:
+        m = count
+        count += 1
+        new_params.append(0.5 * (params[a] + params[b])[None])
+        for t in range(len(tris)):
+            tri = tris[t]
+            for k in range(3):
+                x, y = tri[k], tri[(k + 1) % 3]
+                if {x, y} == {a, b}:
+                    z = tri[(k + 2) % 3]
+                    pz = points[t][(k + 2) % 3]
+                    px, py = points[t][k], points[t][(k + 1) % 3]
+                    tris[t] = [x, m, z]
+                    points[t] = [px, -1, pz]
+                    tris.append([m, y, z])
+                    points.append([-1, py, pz])
+                    break
+    return (
+        np.array(tris, dtype=np.int64),
+        np.array(points, dtype=np.int64),
+        np.concatenate(new_params),
+        np.concatenate([shared, np.zeros(count - len(shared), dtype=bool)]),
+    )
 
 
 def _corner_points(
     triangles: np.ndarray,
-    labels: np.ndarray,
     vertex_group: np.ndarray,
     group: np.ndarray,
     points: _Points,
@@ -998,57 +1116,34 @@ def _corner_points(
     """(T, 3) the curve point at each corner of the kept cut-face triangles (-1 where none).
 
     Where the sweep crosses an earlier cut face, the two coincident copies of that face (one
-    per piece) give two curve points at one (u, v): each region of the cut face takes the
-    copy on the surface component it lies in."""
+    per side of the earlier cut) give two curve points at one (u, v): each triangle takes the
+    copy whose face (both faces, for a point on a lip) its centre lies most behind."""
     corner_group = vertex_group[triangles]
     members = np.argsort(group, kind="stable")
     starts = np.searchsorted(group[members], np.arange(group.max() + 2))
     sizes = np.diff(starts)
-    corner_point = np.where(corner_group >= 0, members[starts[np.maximum(corner_group, 0)]], -1)
-    doubled = (corner_group >= 0) & (sizes[np.maximum(corner_group, 0)] > 1)
+    safe = np.maximum(corner_group, 0)
+    corner_point = np.where(corner_group >= 0, members[starts[safe]], -1)
+    doubled = (corner_group >= 0) & (sizes[safe] > 1)
     if not doubled.any():
         return corner_point
-    face_component = _face_components(faces, len(vertices))
-    point_component = face_component[points.face]
-    region_count = int(labels.max()) + 1
-    votes = np.zeros((region_count, int(face_component.max()) + 1))
-    single = (corner_group >= 0) & ~doubled
-    np.add.at(
-        votes,
-        (np.repeat(labels, 3).reshape(-1, 3)[single], point_component[corner_point[single]]),
-        1.0,
-    )
-    region_component = np.where(votes.max(axis=1) > 0, votes.argmax(axis=1), -1)
-    for region in np.intersect1d(np.flatnonzero(region_component < 0), labels):
-        inner = np.flatnonzero(labels == region)
-        centre = sweep_points(grid, xy[triangles[inner[0]]].mean(axis=0, keepdims=True))
-        winding = [
-            float(_winding(vertices, faces[face_component == c], centre))
-            for c in range(votes.shape[1])
-        ]
-        region_component[region] = int(np.argmax(winding))
+    tri = vertices[faces]
+    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normals /= np.maximum(np.linalg.norm(normals, axis=1), 1e-300)[:, None]
+    rows = np.flatnonzero(doubled.any(axis=1))
+    centres = sweep_points(grid, xy[triangles[rows]].mean(axis=1))
+    centre_of = dict(zip(rows.tolist(), centres, strict=True))
     for t, k in zip(*np.nonzero(doubled), strict=True):
         g = corner_group[t, k]
         candidates = members[starts[g] : starts[g + 1]]
-        match = candidates[point_component[candidates] == region_component[labels[t]]]
-        corner_point[t, k] = match[0] if len(match) else candidates[0]
+        offset = centre_of[int(t)] - points.positions[candidates]
+        side = np.einsum("ij,ij->i", normals[points.face[candidates]], offset)
+        other = points.other_face[candidates]
+        # on an edge (a lip), inside lies behind both of its faces
+        beyond = np.einsum("ij,ij->i", normals[np.maximum(other, 0)], offset)
+        side = np.where(other >= 0, np.maximum(side, beyond), side)
+        corner_point[t, k] = candidates[int(np.argmin(side))]
     return corner_point
-
-
-def _face_components(faces: np.ndarray, vertex_count: int) -> np.ndarray:
-    """(F,) connected component of each face (faces joined by shared vertices)."""
-    rows = np.repeat(faces[:, 0], 2)
-    cols = faces[:, 1:].ravel()
-    graph = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(vertex_count, vertex_count))
-    _, labels = connected_components(graph, directed=False)
-    return labels[faces[:, 0]].astype(np.int64)
-
-
-def _winding(vertices: np.ndarray, faces: np.ndarray, point: np.ndarray) -> float:
-    """Generalised winding number of a closed surface at one (1, 3) point (libigl)."""
-    import igl
-
-    return float(igl.winding_number(vertices, faces, point)[0])
 
 
 def _grid_boundary(u: np.ndarray, v: np.ndarray) -> np.ndarray:
