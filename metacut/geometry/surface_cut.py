@@ -57,7 +57,7 @@ JITTER = 1e-7
 JITTER_ATTEMPTS = 3
 
 #: Crossings closer than this fraction of the median surface edge are one point.
-MERGE_FRACTION = 1e-4
+MERGE_FRACTION = 1e-2
 
 #: Points closer than this (m, in rest or in sweep parameters) are one point.
 MERGE_DISTANCE = 1e-10
@@ -593,7 +593,7 @@ def _crossings(
         edge_param,
         segments.astype(np.int64),
     )
-    return _split_lone_segments(_without_kinks(_merged(points, merge), grid))
+    return _split_lone_segments(_without_kinks(_merged(points, merge, grid), grid))
 
 
 def _split_lone_segments(points: _Points) -> _Points:
@@ -663,7 +663,7 @@ def _without_kinks(points: _Points, grid: SweepGrid) -> _Points:
     return points._replace(segments=kept.reshape(-1, 4))
 
 
-def _merged(points: _Points, distance: float) -> _Points:
+def _merged(points: _Points, distance: float, grid: SweepGrid) -> _Points:
     """The points within ``distance`` of each other made one (an edge point where there is
     one: a blade row crossing the surface at an edge gives an edge point and a sweep point at
     the same place), the segments between them dropped."""
@@ -703,6 +703,8 @@ def _merged(points: _Points, distance: float) -> _Points:
     params = points.params[kept].copy()
     sweep_edge = points.sweep_edge[kept].copy()
     swept = np.flatnonzero(points.sweep_edge >= 0)
+    on_boundary = grid.boundary[points.sweep_edge[swept]]
+    swept = swept[np.argsort(on_boundary, kind="stable")]  # the boundary's last: they win
     params[remap[swept]] = points.params[swept]
     sweep_edge[remap[swept]] = points.sweep_edge[swept]
     return _Points(
@@ -997,9 +999,13 @@ def _cut_faces(
     # the sweep's boundary, split at the curve points on it
     u, v = grid.u, grid.v
     box = np.array([[u[0], v[0]], [u[-1], v[0]], [u[-1], v[-1]], [u[0], v[-1]]])
-    boundary_points = np.flatnonzero(
-        in_curve & (points.sweep_edge >= 0) & grid.boundary[np.maximum(points.sweep_edge, 0)]
-    )
+    on_boundary = (points.sweep_edge >= 0) & grid.boundary[np.maximum(points.sweep_edge, 0)]
+    degree = np.bincount(segs[:, :2].ravel(), minlength=len(params))
+    if np.any((degree == 1) & ~on_boundary):
+        raise SurfaceCutError(
+            "the intersection curve ends inside the sweep (a degenerate crossing)"
+        )
+    boundary_points = np.flatnonzero(in_curve & on_boundary)
     nodes = _grid_boundary(u, v)
     ring = np.concatenate([nodes, params[boundary_points]])
     ring_ids = np.concatenate([np.full(len(nodes), -1), group[boundary_points]])
