@@ -80,12 +80,53 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--no-gc-freeze", action="store_true", help="leave the garbage collector as it is"
     )
+    parser.add_argument(
+        "--dense-faces",
+        type=int,
+        default=100_000,
+        help="also run on the surface subdivided to about this many triangles (_100k keys; 0: not)",
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
 
     import metacut as mc
 
     organ = mc.build_organ(args.mesh, scale=args.scale, spheres=args.spheres, seed=1, quiet=True)
+    result = {"mesh": Path(args.mesh).name, "spheres": organ.sphere_count}
+    result.update(_run(organ, args))
+    if args.dense_faces:
+        dense = _run(_dense_organ(organ, args.dense_faces), args)
+        result.update({f"{key}_100k": value for key, value in dense.items()})
+    if args.json:
+        print(json.dumps(result))
+    else:
+        for key, value in result.items():
+            print(f"{key:32s} {value}")
+    return 0
+
+
+def _dense_organ(organ, faces_wanted: int):
+    """The organ with its surface subdivided (UVs kept) to about ``faces_wanted`` triangles
+    and bound again."""
+    import dataclasses
+
+    from metacut.geometry.skin_binding import bind_skin
+    from metacut.geometry.subdivision import subdivide_surface
+    from metacut.geometry.surface_query import SurfaceQuery
+
+    dense = subdivide_surface(organ.surface, faces_wanted)
+    query = SurfaceQuery(organ.surface.vertices, organ.surface.faces)
+    indices, weights = bind_skin(dense.vertices, organ.sphere_centers, organ.sphere_radii, query)
+    return dataclasses.replace(
+        organ, surface=dense, skin_sphere_indices=indices, skin_weights=weights
+    )
+
+
+def _run(organ, args: argparse.Namespace) -> dict[str, object]:
+    """The two strokes on ``organ``: the figures of the module docstring."""
+    import metacut as mc
+    from metacut.io.surface_mesh import CUT_FACE
+
     sim = mc.Simulation(organ, node_spacing=args.spacing)
     rest = sim.model.point_rest_positions
     lower = rest.min(axis=0) - 1.0
@@ -132,9 +173,18 @@ def main(argv: list[str] | None = None) -> int:
     after = _frames(sim, 60)
     gc.unfreeze()  # so that the interpreter's exit frees everything (nanobind checks)
     cutting = np.array(cut_first + cut_second)
-    result = {
-        "mesh": Path(args.mesh).name,
-        "spheres": organ.sphere_count,
+    surface_after = sim.organ.surface
+    v, f = surface_after.vertices, surface_after.faces
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    quality = (
+        4.0
+        * np.sqrt(3.0)
+        * 0.5
+        * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+        / ((b - a) ** 2 + (c - b) ** 2 + (a - c) ** 2).sum(axis=1)
+    )
+    return {
+        "surface_faces": organ.surface.face_count,
         "node_spacing_m": args.spacing,
         "cut_frame_ms_median": float(np.median(cutting)),
         "cut_frame_ms_max": float(cutting.max()),
@@ -148,13 +198,13 @@ def main(argv: list[str] | None = None) -> int:
         "spheres_after": sim.model.sphere_count,
         "pieces_after": len(sim.pieces()),
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        "surface_cut_ms_median": 1e3 * float(np.median(sim.surface_cut_seconds)),
+        "surface_cut_ms": [1e3 * seconds for seconds in sim.surface_cut_seconds],
+        "surface_cut_failures": sim.surface_cut_failures,
+        "cut_face_triangles": int(np.count_nonzero(surface_after.materials() == CUT_FACE)),
+        "worst_triangle_quality": float(quality.min()),
+        "surface_faces_after": surface_after.face_count,
     }
-    if args.json:
-        print(json.dumps(result))
-    else:
-        for key, value in result.items():
-            print(f"{key:28s} {value}")
-    return 0
 
 
 if __name__ == "__main__":

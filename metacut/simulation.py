@@ -392,6 +392,7 @@ class Simulation:
         self._surface_query: SurfaceQuery | None = None
         self._query_surface: SurfaceMesh | None = None  # the surface _surface_query is of
         self.surface_cut_failures = 0
+        self.surface_cut_seconds: list[float] = []  # per stroke, its surface cut at the finish
         self.stroke_seconds: list[float] = []
         self.stroke_peak_nodes: list[int] = []
         # held material per pinned region, reused when a cut leaves its spheres as they were
@@ -979,6 +980,7 @@ class Simulation:
         leaves the surface as it is, with a warning (the volume is cut all the same)."""
         if self._surface_query is None:
             self._surface_query = SurfaceQuery(self._rest_vertices, self._faces)
+        start = time.perf_counter()
         try:
             return cut_organ_surface(surface, polylines, self.node_spacing, self._surface_query)
         except SurfaceCutError as error:
@@ -990,6 +992,8 @@ class Simulation:
                 stacklevel=2,
             )
             return None
+        finally:
+            self.surface_cut_seconds.append(time.perf_counter() - start)
 
     def pieces(self) -> list[Piece]:
         """The connected pieces of the organ (``metacut.sim.cutting.pieces.Piece``): the

@@ -35,7 +35,9 @@ def bind_skin(
         radii: (S,) float64 rest radii, m.
         query: inside queries of the organ surface.
         max_spheres: K, spheres per vertex.
-        candidates: spheres considered per vertex (nearest by surface gap ``d - r``).
+        candidates: spheres considered per vertex (nearest by surface gap ``d - r``); a vertex
+            that sees none of them looks among 4 times as many, and so on; one that sees no
+            sphere at all is bound to the nearest.
         blocked: optional test of (M, 3) segment starts and ends -> (M,) bool; a sphere whose
             centre the vertex reaches only through a blocked segment (across a cut) is not seen.
 
@@ -61,8 +63,22 @@ def bind_skin(
     indices = np.take_along_axis(cand, order, axis=1)
     weights = np.maximum(np.take_along_axis(score, order, axis=1), 0.0)
     blind = weights.sum(axis=1) == 0.0
-    indices[blind, 0] = cand[blind, 0]
-    weights[blind, 0] = 1.0
+    if blind.any() and candidates < sphere_count:
+        # no sphere among the nearest that it sees (a vertex in a thin piece between cuts):
+        # look further before binding it to the nearest one
+        wider = bind_skin(
+            vertices[blind],
+            centers,
+            radii,
+            query,
+            max_spheres=max_spheres,
+            candidates=4 * candidates,
+            blocked=blocked,
+        )
+        indices[blind], weights[blind] = wider
+    else:
+        indices[blind, 0] = cand[blind, 0]
+        weights[blind, 0] = 1.0
     unused = weights == 0.0
     indices = np.where(unused, indices[:, :1], indices)
     weights /= weights.sum(axis=1, keepdims=True)

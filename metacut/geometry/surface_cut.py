@@ -151,7 +151,7 @@ def sweep_grid(polylines: np.ndarray) -> SweepGrid:
     a = node
     c = np.roll(node, -1, axis=1)
     keys = np.sort(np.stack([a, c], axis=2), axis=2).reshape(-1, 2)
-    unique, inverse = np.unique(keys, axis=0, return_inverse=True)
+    unique, inverse = _unique_rows(keys, return_inverse=True)
     edges = inverse.reshape(-1, 3).astype(np.int64)
     count = np.bincount(inverse.ravel(), minlength=len(unique))
     nf, nb = unique // cols, unique % cols
@@ -321,19 +321,48 @@ def _cut_surface(
     rim_point, rim = rim_point[rim >= 0], rim[rim >= 0]
     rim, first = np.unique(rim, return_index=True)
     rim_point = rim_point[first]
+    # drop the curve points no face uses (kinks and merged crossings)
+    used = np.zeros(len(vertices_out), dtype=bool)
+    used[faces_out] = True
+    used[:base] = True
+    index = np.cumsum(used) - 1
+    keep_rim = used[rim]
+    rim, rim_point = rim[keep_rim], rim_point[keep_rim]
     return SurfaceCut(
-        vertices=vertices_out,
-        faces=faces_out.astype(np.int64),
+        vertices=vertices_out[used],
+        faces=index[faces_out].astype(np.int64),
         face_materials=materials,
         corner_uvs=uvs,
-        vertex_sources=sources,
+        vertex_sources=sources[used],
         moved=moved,
         new_cut_faces=new_cut,
-        rim_vertices=rim.astype(np.int64),
+        rim_vertices=index[rim].astype(np.int64),
         rim_params=points.params[rim_point],
         rim_uvs=split.point_uvs[rim_point],
         rim_materials=face_materials[points.face[rim_point]],
     )
+
+
+def _unique_rows(
+    rows: np.ndarray,
+    *,
+    return_index: bool = False,
+    return_inverse: bool = False,
+    return_counts: bool = False,
+) -> tuple[np.ndarray, ...] | np.ndarray:
+    """``np.unique(rows, axis=0)`` for (M, 2) non-negative int64 rows, through one int64 key
+    per row (a sort of M keys, where ``axis=0`` sorts M structured records: 10x slower)."""
+    rows = np.asarray(rows, dtype=np.int64).reshape(-1, 2)
+    width = int(rows[:, 1].max(initial=0)) + 1
+    keys = rows[:, 0] * width + rows[:, 1]
+    out = np.unique(
+        keys, return_index=return_index, return_inverse=return_inverse, return_counts=return_counts
+    )
+    if not isinstance(out, tuple):
+        out = (out,)
+    unique = np.stack([out[0] // width, out[0] % width], axis=1)
+    rest = tuple(a.reshape(-1) for a in out[1:])
+    return (unique, *rest) if rest else unique
 
 
 # -- step 1: push -----------------------------------------------------------------------------
@@ -476,7 +505,7 @@ def _edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(E, 2) undirected edges (low, high) and (F, 3) each face's edge from corner k to k+1."""
     directed = np.stack([faces, np.roll(faces, -1, axis=1)], axis=2).reshape(-1, 2)
     keys = np.sort(directed, axis=1)
-    edges, inverse = np.unique(keys, axis=0, return_inverse=True)
+    edges, inverse = _unique_rows(keys, return_inverse=True)
     return edges.astype(np.int64), inverse.reshape(-1, 3).astype(np.int64)
 
 
@@ -527,7 +556,7 @@ def _crossings(
     # edge points: surface edge x sweep triangle
     e_ids = face_edges[face].ravel()
     e_tri = np.repeat(tri, 3)
-    key = np.unique(np.stack([e_ids, e_tri], axis=1), axis=0)
+    key = _unique_rows(np.stack([e_ids, e_tri], axis=1))
     starts, ends = vertices[edges[:, 0]], vertices[edges[:, 1]]
     hit, s = _segment_hits(starts, ends, grid.triangles, key[:, 0], key[:, 1])
     e_key, e_s = key[hit], s[hit]
@@ -536,7 +565,7 @@ def _crossings(
     # sweep points: sweep edge x surface face
     g_ids = grid.edges[tri].ravel()
     g_face = np.repeat(face, 3)
-    key = np.unique(np.stack([g_ids, g_face], axis=1), axis=0)
+    key = _unique_rows(np.stack([g_ids, g_face], axis=1))
     tri_points = vertices[faces]
     g_start, g_end = grid.edge_points[:, 0], grid.edge_points[:, 1]
     hit, s = _segment_hits(g_start, g_end, tri_points, key[:, 0], key[:, 1])
@@ -568,7 +597,7 @@ def _crossings(
     owner_points = np.concatenate(owner_points)
     order = np.lexsort((owner_points, owner_pairs[:, 1], owner_pairs[:, 0]))
     owner_pairs, owner_points = owner_pairs[order], owner_points[order]
-    unique, start, counts = np.unique(owner_pairs, axis=0, return_index=True, return_counts=True)
+    unique, start, counts = _unique_rows(owner_pairs, return_index=True, return_counts=True)
     if np.any(counts != 2):
         bad = unique[counts != 2][0]
         raise SurfaceCutError(
@@ -994,7 +1023,7 @@ def _cut_faces(
     g_count = int(group.max()) + 1
     g_param = np.zeros((g_count, 2))
     g_param[group[ids]] = params[ids]
-    curve = np.unique(np.sort(group[segs[:, :2]], axis=1), axis=0)
+    curve = _unique_rows(np.sort(group[segs[:, :2]], axis=1))
     curve = curve[curve[:, 0] != curve[:, 1]]
     # the sweep's boundary, split at the curve points on it
     u, v = grid.u, grid.v
@@ -1029,7 +1058,7 @@ def _cut_faces(
     constraints = np.concatenate([curve, ring_edges])
     constraints = remap[constraints]
     constraints = constraints[constraints[:, 0] != constraints[:, 1]]
-    constraints = np.unique(np.sort(constraints, axis=1), axis=0)
+    constraints = _unique_rows(np.sort(constraints, axis=1))
     triangles = _triangulate(xy_merged, constraints.astype(np.uint32), "a cut face")
     if len(triangles) == 0:
         return None
@@ -1076,7 +1105,7 @@ def _split_shared_chords(
     edges = np.stack([triangles, np.roll(triangles, -1, axis=1)], axis=2).reshape(-1, 2)
     both = (corner_shared & np.roll(corner_shared, -1, axis=1)).ravel()
     keys = np.sort(edges[both], axis=1)
-    keys, counts = np.unique(keys, axis=0, return_counts=True)
+    keys, counts = _unique_rows(keys, return_counts=True)
     chords = keys[counts == 2]
     if len(chords) == 0:
         return triangles, corner_point, params, shared

@@ -8,6 +8,7 @@ import trimesh
 
 import metacut as mc
 from metacut.io.surface_mesh import SurfaceMesh
+from metacut.sim.cutting.pieces import PieceSurface
 
 
 def box_organ(length: float, height: float, width: float, *, spheres: int) -> mc.Organ:
@@ -50,6 +51,45 @@ def largest_force_from_rest(sim: mc.Simulation) -> float:
     h = sim.frame_dt / sim.solver.substeps
     moved = np.linalg.norm(sim.state.point_positions - rest, axis=1)
     return float((sim.model.point_masses * moved / h**2).max())
+
+
+#: Worst triangle quality allowed anywhere on a cut surface: 4 sqrt(3) area / (sum of squared
+#: edges), 1 for an equilateral triangle (measured over 300 random strokes: 0.0055).
+QUALITY_FLOOR = 1e-3
+
+
+def triangle_quality(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F,) 4 sqrt(3) area / sum of squared edge lengths (1 equilateral, 0 degenerate)."""
+    a, b, c = (vertices[faces[:, k]] for k in range(3))
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    squares = ((b - a) ** 2 + (c - b) ** 2 + (a - c) ** 2).sum(axis=1)
+    return 4.0 * np.sqrt(3.0) * area / squares
+
+
+def assert_closed_manifold(vertices: np.ndarray, faces: np.ndarray, what: str) -> None:
+    """One closed, consistently oriented 2-manifold of genus 0 with positive volume: every
+    directed edge once, its reverse once; V - E + F = 2."""
+    directed = np.stack([faces, np.roll(faces, -1, axis=1)], axis=2).reshape(-1, 2)
+    _, counts = np.unique(directed, axis=0, return_counts=True)
+    assert counts.max() == 1, f"{what}: an edge used twice in one direction (winding)"
+    undirected, edge_counts = np.unique(np.sort(directed, axis=1), axis=0, return_counts=True)
+    assert np.all(edge_counts == 2), f"{what}: {np.sum(edge_counts != 2)} edges not in 2 faces"
+    used = len(np.unique(faces))
+    assert used - len(undirected) + len(faces) == 2, f"{what}: Euler characteristic"
+    v0, v1, v2 = (vertices[faces[:, k]] for k in range(3))
+    assert np.einsum("ij,ij->", v0, np.cross(v1, v2)) / 6.0 > 0.0, f"{what}: volume"
+
+
+def assert_pieces_closed(sim: mc.Simulation) -> list[PieceSurface]:
+    surfaces = []
+    for k, piece in enumerate(sim.pieces()):
+        surface = piece.surface
+        assert surface is not None, f"piece {k} has no surface"
+        assert_closed_manifold(surface.rest_vertices, surface.faces, f"piece {k}")
+        surfaces.append(surface)
+    faces = sim.surface_faces()
+    assert sum(len(s.faces) for s in surfaces) == len(faces)  # every face in one piece
+    return surfaces
 
 
 @pytest.fixture(scope="session")

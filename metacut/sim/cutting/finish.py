@@ -246,7 +246,7 @@ def finish_stages(
         redo = np.where(sources >= 0, redo[old], True) | opened.rebind
         yield
     positions = binding_positions(cut.surface)
-    vertices = np.flatnonzero(redo | _bound_across(cut, positions, crosses))
+    vertices = np.flatnonzero(redo | bound_across(cut, positions, crosses))
     if vertices.size:
         indices, weights = rebind(cut, positions[vertices])
         skin_indices = cut.skin_sphere_indices.copy()
@@ -699,7 +699,7 @@ def _shells(links: np.ndarray, count: int) -> np.ndarray:
     return connected_pieces(count, links)[0]
 
 
-def _bound_across(
+def bound_across(
     organ: Organ,
     positions: np.ndarray,
     crosses: Callable[[np.ndarray, np.ndarray], np.ndarray],
