@@ -271,8 +271,7 @@ def _cut_surface(
         all_faces, curve_edges, base, len(points.positions), positions, segments, normals
     )
     # rewrite faces with their sector copies
-    for (face, corner), vertex in face_copy.items():
-        all_faces[face, corner] = vertex
+    all_faces[face_copy[:, 0], face_copy[:, 1]] = face_copy[:, 2]
     vertex_count = base + len(points.positions) + copies.extra
     vertex_positions = np.concatenate([positions, positions[copies.source_of_extra]])
     # cut faces
@@ -385,14 +384,17 @@ def _pushed(
         return out, moved
     centres = triangles.mean(axis=1)
     reach = float(np.linalg.norm(triangles - centres[:, None], axis=2).max()) + push
-    tree = cKDTree(centres)
+    lower, upper = triangles.min(axis=(0, 1)) - reach, triangles.max(axis=(0, 1)) + reach
+    near = np.flatnonzero(np.all((vertices >= lower) & (vertices <= upper), axis=1))
+    if near.size == 0:
+        return out, moved
+    sweep_tree = cKDTree(centres)
     for _ in range(2):
-        near = tree.query_ball_point(out, reach)
-        counts = np.fromiter((len(n) for n in near), dtype=np.int64, count=len(out))
-        if counts.sum() == 0:
+        pairs = cKDTree(out[near]).sparse_distance_matrix(sweep_tree, reach, output_type="ndarray")
+        if len(pairs) == 0:
             break
-        vertex = np.repeat(np.arange(len(out)), counts)
-        triangle = np.fromiter((t for n in near for t in n), dtype=np.int64, count=counts.sum())
+        vertex = near[pairs["i"].astype(np.int64)]
+        triangle = pairs["j"].astype(np.int64)
         offset = _push_offsets(out, triangles, normals, vertex, triangle, push)
         hit = np.any(offset != 0.0, axis=1)
         if not hit.any():
@@ -480,25 +482,53 @@ def _candidate_pairs(
     live_ids = np.flatnonzero(live)
     if live_ids.size == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    tri = vertices[faces]
-    lo_f, hi_f = tri.min(axis=1), tri.max(axis=1)
     sw = sweep[live_ids]
     lo_s, hi_s = sw.min(axis=1), sw.max(axis=1)
+    # faces with a vertex near the sweep's box (a face is smaller than the box's pad plus its
+    # longest edge, which the box is widened by)
+    tri = vertices[faces]
+    lo_f, hi_f = tri.min(axis=1), tri.max(axis=1)
     inside = np.all((hi_f >= lo_s.min(axis=0) - pad) & (lo_f <= hi_s.max(axis=0) + pad), axis=1)
     near_faces = np.flatnonzero(inside)
     if near_faces.size == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    c_f = 0.5 * (lo_f[near_faces] + hi_f[near_faces])
-    c_s = 0.5 * (lo_s + hi_s)
-    r_f = 0.5 * np.linalg.norm(hi_f[near_faces] - lo_f[near_faces], axis=1)
-    r_s = 0.5 * np.linalg.norm(hi_s - lo_s, axis=1)
-    tree = cKDTree(c_s)
-    lists = tree.query_ball_point(c_f, r_f + r_s.max() + pad)
-    counts = np.fromiter((len(n) for n in lists), dtype=np.int64, count=len(lists))
-    f = np.repeat(near_faces, counts)
-    s = np.fromiter((t for n in lists for t in n), dtype=np.int64, count=counts.sum())
-    ok = np.all((hi_f[f] >= lo_s[s]) & (lo_f[f] <= hi_s[s]), axis=1)
-    return np.stack([f[ok], live_ids[s[ok]]], axis=1)
+    f, t = _box_overlaps(lo_f[near_faces], hi_f[near_faces], lo_s, hi_s)
+    return np.stack([near_faces[f], live_ids[t]], axis=1)
+
+
+@njit(cache=True)
+def _box_overlaps(lo_a, hi_a, lo_b, hi_b):
+    """Every (i, j) whose boxes ``[lo_a[i], hi_a[i]]`` and ``[lo_b[j], hi_b[j]]`` overlap
+    (the b boxes sorted by their lower x, each a's scanned over those that can reach it)."""
+    order = np.argsort(lo_b[:, 0])
+    lower_x = lo_b[order, 0]
+    width = 0.0
+    for j in range(lo_b.shape[0]):
+        width = max(width, hi_b[j, 0] - lo_b[j, 0])
+    first = []
+    second = []
+    for i in range(lo_a.shape[0]):
+        start = np.searchsorted(lower_x, lo_a[i, 0] - width)
+        for r in range(start, lower_x.shape[0]):
+            if lower_x[r] > hi_a[i, 0]:
+                break
+            j = order[r]
+            if (
+                hi_a[i, 0] >= lo_b[j, 0]
+                and lo_a[i, 0] <= hi_b[j, 0]
+                and hi_a[i, 1] >= lo_b[j, 1]
+                and lo_a[i, 1] <= hi_b[j, 1]
+                and hi_a[i, 2] >= lo_b[j, 2]
+                and lo_a[i, 2] <= hi_b[j, 2]
+            ):
+                first.append(i)
+                second.append(j)
+    out_a = np.empty(len(first), dtype=np.int64)
+    out_b = np.empty(len(first), dtype=np.int64)
+    for k in range(len(first)):
+        out_a[k] = first[k]
+        out_b[k] = second[k]
+    return out_a, out_b
 
 
 def _edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -800,69 +830,78 @@ def _split_faces(
 ) -> _Split:
     """Each crossed face triangulated again with its curve points and segments (pythoncdt in
     barycentric coordinates)."""
-    segs = points.segments
+    segs = points.segments.tolist()
     by_face: dict[int, list[int]] = {}
-    for q, f in enumerate(segs[:, 2]):
-        by_face.setdefault(int(f), []).append(q)
+    for q, (_, _, f, _) in enumerate(segs):
+        by_face.setdefault(f, []).append(q)
     edge_points: dict[int, list[int]] = {}
-    for p in np.flatnonzero(points.on_edge >= 0):
-        edge_points.setdefault(int(points.on_edge[p]), []).append(int(p))
+    on_edge = points.on_edge.tolist()
+    edge_param = points.edge_param.tolist()
+    for p in np.flatnonzero(points.on_edge >= 0).tolist():
+        edge_points.setdefault(on_edge[p], []).append(p)
         # both faces of the edge take the point, the one the curve does not enter too (a
         # blade's end on the edge): no T-junction
-        for f in (points.face[p], points.other_face[p]):
+        for f in (int(points.face[p]), int(points.other_face[p])):
             if f >= 0:
-                by_face.setdefault(int(f), [])
-    out_faces, out_parents, out_uvs = [], [], []
-    point_uvs = np.zeros((len(points.positions), 2))
+                by_face.setdefault(f, [])
+    inner = _barycentric_all(vertices[faces[points.face]], points.positions).tolist()
+    split = np.array(sorted(by_face), dtype=np.int64)
+    face_list = dict(zip(split.tolist(), faces[split].tolist(), strict=True))
+    face_edge_list = dict(zip(split.tolist(), face_edges[split].tolist(), strict=True))
+    all_ids: list[int] = []
+    all_coords: list[tuple[float, float]] = []
+    all_faces: list[np.ndarray] = []
+    all_parents: list[np.ndarray] = []
+    local_parent: list[int] = []
     for f, seg_ids in by_face.items():
-        corners = faces[f]
-        tri = vertices[corners]
+        corners = face_list[f]
         # reference coordinates of every point on this face
         local: dict[int, int] = {}  # point -> local index
         coords = [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0)]
         boundary: list[list[int]] = [[0], [1], [2]]  # per edge k (corner k -> k+1): local ids
         for k in range(3):
-            e = face_edges[f, k]
             lo = min(corners[k], corners[(k + 1) % 3])
-            ps = edge_points.get(int(e), [])
             ts = []
-            for p in ps:
-                s = points.edge_param[p]
-                t = s if corners[k] == lo else 1.0 - s  # from corner k
-                ts.append((t, p))
+            for p in edge_points.get(face_edge_list[f][k], ()):
+                s = edge_param[p]
+                ts.append((s if corners[k] == lo else 1.0 - s, p))  # from corner k
             ts.sort()
             for t, p in ts:
                 local[p] = len(coords)
                 coords.append(_edge_coordinate(k, t))
                 boundary[k].append(local[p])
         for q in seg_ids:
-            for p in segs[q, :2]:
-                p = int(p)
+            for p in segs[q][:2]:
                 if p not in local:
                     local[p] = len(coords)
-                    coords.append(tuple(_barycentric(tri, points.positions[p])))
+                    coords.append(inner[p])
         ring = boundary[0] + boundary[1] + boundary[2]
         constraint = [(ring[i], ring[(i + 1) % len(ring)]) for i in range(len(ring))]
-        constraint += [(local[int(segs[q, 0])], local[int(segs[q, 1])]) for q in seg_ids]
-        xy = np.array(coords, dtype=np.float64)
-        triangles = _triangulate(xy, np.array(constraint, dtype=np.uint32), f)
-        ids = np.empty(len(coords), dtype=np.int64)
-        ids[:3] = corners
-        for p, i in local.items():
-            ids[i] = base + p
-        out_faces.append(ids[triangles])
-        out_parents.append(np.full(len(triangles), f, dtype=np.int64))
-        uv = corner_uvs[f]
-        w = np.stack([1.0 - xy[:, 0] - xy[:, 1], xy[:, 0], xy[:, 1]], axis=1)
-        local_uvs = w @ uv
-        out_uvs.append(local_uvs[triangles])
-        for p, i in local.items():
-            point_uvs[p] = local_uvs[i]
+        constraint += [(local[segs[q][0]], local[segs[q][1]]) for q in seg_ids]
+        triangles = _triangulate(
+            np.array(coords, dtype=np.float64), np.array(constraint, dtype=np.uint32), f
+        )
+        ids = [*corners, *(base + p for p in local)]
+        offset = len(all_ids)
+        all_ids.extend(ids)
+        all_coords.extend(coords)
+        all_faces.append(triangles + offset)
+        all_parents.append(np.full(len(triangles), f, dtype=np.int64))
+        local_parent.extend([f] * len(ids))
+    # corner UVs: each corner's barycentric blend of its parent face's UVs
+    ids = np.array(all_ids, dtype=np.int64)
+    xy = np.array(all_coords, dtype=np.float64).reshape(-1, 2)
+    weights = np.stack([1.0 - xy[:, 0] - xy[:, 1], xy[:, 0], xy[:, 1]], axis=1)
+    local_uvs = np.einsum("ik,ikd->id", weights, corner_uvs[np.array(local_parent, dtype=np.int64)])
+    local_faces = np.concatenate(all_faces)
+    point_uvs = np.zeros((len(points.positions), 2))
+    curve = ids >= base
+    point_uvs[ids[curve] - base] = local_uvs[curve]
     return _Split(
-        faces=np.concatenate(out_faces),
-        parents=np.concatenate(out_parents),
-        uvs=np.concatenate(out_uvs),
-        parents_cut=np.array(sorted(by_face), dtype=np.int64),
+        faces=ids[local_faces],
+        parents=np.concatenate(all_parents),
+        uvs=local_uvs[local_faces],
+        parents_cut=split,
         point_uvs=point_uvs,
     )
 
@@ -881,10 +920,20 @@ def _edge_coordinate(k: int, t: float) -> tuple[float, float]:
     return (1.0 - y, y)
 
 
-def _barycentric(tri: np.ndarray, p: np.ndarray) -> np.ndarray:
-    e1, e2, d = tri[1] - tri[0], tri[2] - tri[0], p - tri[0]
-    m = np.array([[e1 @ e1, e1 @ e2], [e1 @ e2, e2 @ e2]])
-    return np.clip(np.linalg.solve(m, np.array([d @ e1, d @ e2])), 0.0, 1.0)
+def _barycentric_all(triangles: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(M, 2) the coordinates (along edges 0-1 and 0-2, clipped to [0, 1]) of (M, 3) points
+    in their (M, 3, 3) triangles."""
+    e1, e2 = triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]
+    d = points - triangles[:, 0]
+    d11 = np.einsum("ij,ij->i", e1, e1)
+    d12 = np.einsum("ij,ij->i", e1, e2)
+    d22 = np.einsum("ij,ij->i", e2, e2)
+    d1 = np.einsum("ij,ij->i", d, e1)
+    d2 = np.einsum("ij,ij->i", d, e2)
+    det = d11 * d22 - d12 * d12
+    beta = (d22 * d1 - d12 * d2) / det
+    gamma = (d11 * d2 - d12 * d1) / det
+    return np.clip(np.stack([beta, gamma], axis=1), 0.0, 1.0)
 
 
 def _triangulate(xy: np.ndarray, constraints: np.ndarray, where: object) -> np.ndarray:
@@ -918,79 +967,69 @@ def _sectors(
     positions: np.ndarray,
     segments: np.ndarray,
     sweep_normals: np.ndarray,
-) -> tuple[_Copies, dict[tuple[int, int], int]]:
+) -> tuple[_Copies, np.ndarray]:
     """Split the faces around each curve point into sectors at the curve's edges; each sector
-    gets a copy of the point (the most frontal keeps the point itself). Returns the copies
-    and the face corners to rewrite with them."""
-    curve = {(min(a, b), max(a, b)): q for q, (a, b) in enumerate(curve_edges)}
-    corner_face = np.repeat(np.arange(len(faces)), 3)
-    corner_k = np.tile(np.arange(3), len(faces))
+    gets a copy of the point (the most frontal keeps the point itself).
+
+    Returns the copies, and (C, 3) int64 rows (face, corner, vertex) of the face corners to
+    rewrite with them."""
+    vertex_count = len(positions) + 1
     flat = faces.ravel()
-    mask = flat >= base
-    incident: dict[int, list[tuple[int, int]]] = {}
-    for f, k, v in zip(corner_face[mask], corner_k[mask], flat[mask], strict=True):
-        incident.setdefault(int(v), []).append((int(f), int(k)))
+    corners = np.flatnonzero(flat >= base)
+    face = corners // 3
+    k = corners % 3
+    v = flat[corners]
+    # each corner's two edges at its curve point; a pair of corners sharing such an edge lie
+    # in one sector unless it is a curve edge
+    x = np.concatenate([faces[face, (k + 1) % 3], faces[face, (k + 2) % 3]])
+    owner = np.tile(np.arange(len(corners)), 2)
+    keys = np.tile(v, 2) * vertex_count + x
+    a, b = curve_edges[:, 0], curve_edges[:, 1]
+    curve_keys = np.concatenate([a * vertex_count + b, b * vertex_count + a])
+    curve_segment = np.tile(np.arange(len(curve_edges)), 2)
+    order = np.argsort(curve_keys, kind="stable")
+    curve_keys, curve_segment = curve_keys[order], curve_segment[order]
+    at = np.clip(np.searchsorted(curve_keys, keys), 0, max(len(curve_keys) - 1, 0))
+    on_curve = (curve_keys[at] == keys) if len(curve_keys) else np.zeros(len(keys), bool)
+    sort = np.argsort(keys, kind="stable")
+    same = keys[sort][1:] == keys[sort][:-1]
+    join = same & ~on_curve[sort][1:]
+    left, right = owner[sort][:-1][join], owner[sort][1:][join]
+    n = len(corners)
+    graph = coo_matrix((np.ones(len(left)), (left, right)), shape=(n, n))
+    sector_count, sector = connected_components(graph, directed=False)
+    # side of each sector: its faces next to the curve, against the sweep's normal there
+    votes = np.zeros(sector_count)
+    voting = np.flatnonzero(on_curve)
+    corner_of = owner[voting]
+    normal = sweep_normals[segments[curve_segment[at[voting]], 3]]
+    centre = positions[faces[face[corner_of]]].mean(axis=1)
+    offset = centre - positions[v[corner_of]]
+    np.add.at(votes, sector[corner_of], np.einsum("ij,ij->i", normal, offset))
+    sector_vertex = np.zeros(sector_count, dtype=np.int64)
+    sector_vertex[sector] = v
+    rank_order = np.lexsort((-votes, sector_vertex))
+    ordered_vertex = sector_vertex[rank_order]
+    first = np.ones(sector_count, dtype=bool)
+    first[1:] = ordered_vertex[1:] != ordered_vertex[:-1]
+    last = np.ones(sector_count, dtype=bool)
+    last[:-1] = first[1:]
+    copy_id = np.empty(sector_count, dtype=np.int64)
+    extra = rank_order[~first]
+    copy_id[rank_order[first]] = ordered_vertex[first]
+    copy_id[extra] = base + point_count + np.arange(len(extra))
     front = np.full(point_count, -1, dtype=np.int64)
     back = np.full(point_count, -1, dtype=np.int64)
-    extra_sources: list[int] = []
-    face_copy: dict[tuple[int, int], int] = {}
-    next_id = base + point_count
-    for v, corners in incident.items():
-        # union faces around v across edges (v, x) that are not curve edges
-        parent = {f: f for f, _ in corners}
-
-        def find(f: int, parent: dict = parent) -> int:
-            while parent[f] != f:
-                parent[f] = parent[parent[f]]
-                f = parent[f]
-            return f
-
-        by_edge: dict[int, list[int]] = {}
-        for f, k in corners:
-            for x in (faces[f, (k + 1) % 3], faces[f, (k + 2) % 3]):
-                by_edge.setdefault(int(x), []).append(f)
-        side_votes: dict[int, float] = {}
-        for x, fs in by_edge.items():
-            key = (min(v, x), max(v, x))
-            if key in curve:
-                q = curve[key]
-                n = sweep_normals[segments[q, 3]]
-                for f in fs:
-                    c = positions[faces[f]].mean(axis=0)
-                    side_votes[f] = side_votes.get(f, 0.0) + float(n @ (c - positions[v]))
-                continue
-            for f in fs[1:]:
-                ra, rb = find(fs[0]), find(f)
-                if ra != rb:
-                    parent[rb] = ra
-        roots: dict[int, list[tuple[int, int]]] = {}
-        for f, k in corners:
-            roots.setdefault(find(f), []).append((f, k))
-        p = v - base
-        sectors = list(roots.values())
-        scores = []
-        for sector in sectors:
-            scores.append(sum(side_votes.get(f, 0.0) for f, _ in sector))
-        order = np.argsort(scores)[::-1]  # most frontal first
-        for rank, s in enumerate(order):
-            sector = sectors[s]
-            vertex = v if rank == 0 else next_id
-            if rank:
-                next_id += 1
-                extra_sources.append(v)
-                for f, k in sector:
-                    face_copy[(f, k)] = vertex
-            if rank == 0:
-                front[p] = vertex
-            if rank == len(order) - 1:
-                back[p] = vertex
+    front[ordered_vertex[first] - base] = copy_id[rank_order[first]]
+    back[ordered_vertex[last] - base] = copy_id[rank_order[last]]
+    rewrite = copy_id[sector] != v
     copies = _Copies(
         front=front,
         back=back,
-        extra=len(extra_sources),
-        source_of_extra=np.array(extra_sources, dtype=np.int64),
+        extra=len(extra),
+        source_of_extra=sector_vertex[extra],
     )
-    return copies, face_copy
+    return copies, np.stack([face[rewrite], k[rewrite], copy_id[sector][rewrite]], axis=1)
 
 
 # -- step 4: cut faces ------------------------------------------------------------------------
@@ -1246,15 +1285,16 @@ def _dedupe(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def _regions(triangles: np.ndarray, constraints: np.ndarray) -> np.ndarray:
     """(T,) region of each triangle: triangles joined across edges that are no constraint."""
-    edges = np.stack([triangles, np.roll(triangles, -1, axis=1)], axis=2).reshape(-1, 2)
-    keys = np.sort(edges, axis=1)
+    edges = np.sort(np.stack([triangles, np.roll(triangles, -1, axis=1)], axis=2), axis=2)
+    width = int(triangles.max(initial=0)) + 1
+    keys = (edges[..., 0] * width + edges[..., 1]).ravel()
+    fixed = constraints[:, 0] * width + constraints[:, 1]
     owner = np.repeat(np.arange(len(triangles)), 3)
-    fixed = {(int(a), int(b)) for a, b in constraints}
-    free = np.array([(int(a), int(b)) not in fixed for a, b in keys], dtype=bool)
+    free = ~np.isin(keys, fixed)
     keys, owner = keys[free], owner[free]
-    order = np.lexsort((keys[:, 1], keys[:, 0]))
+    order = np.argsort(keys, kind="stable")
     keys, owner = keys[order], owner[order]
-    same = np.all(keys[1:] == keys[:-1], axis=1)
+    same = keys[1:] == keys[:-1]
     a, b = owner[:-1][same], owner[1:][same]
     n = len(triangles)
     graph = coo_matrix((np.ones(len(a)), (a, b)), shape=(n, n))
