@@ -87,6 +87,9 @@ SHOTS = (("uncut", 0.0), ("lifted", 0.85), ("cutting", 1.4), ("fallen", END_S))
 RENDER_SIZE = (1280, 720)
 """Pixels (width, height) of the rendered frames."""
 
+RENDER_VIEW = (-0.8, 0.6, 0.7)
+"""From the organ toward the camera: from the front left and above, facing the cut-off lobe."""
+
 
 def run_demo(out: Path, *, spheres: int = 500, seed: int = 0, progress: bool = True) -> dict:
     """Run the scripted dissection (module docstring) and write its files to ``out``.
@@ -356,7 +359,7 @@ class _Renderer:
 
         path = self.out / f"frame_{index}_{name}.png"
         try:
-            save_screenshot(sim, path, window_size=RENDER_SIZE)
+            save_screenshot(sim, path, window_size=RENDER_SIZE, view_direction=RENDER_VIEW)
         except ViewerError as error:
             self._fail(error)
             return

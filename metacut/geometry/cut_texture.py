@@ -54,13 +54,14 @@ from numba import njit
 from scipy.ndimage import distance_transform_edt
 
 from metacut.errors import BuildError
-from metacut.geometry.procedural_texture import (
-    _CENTRAL_VEIN,
-    _PARENCHYMA_DARK,
-    _PARENCHYMA_LIGHT,
-    _SEPTUM,
-    _is_integer,
-)
+from metacut.geometry.procedural_texture import _is_integer
+
+# sRGB colours, 0-255, of freshly cut parenchyma: deeper and redder than the capsule's brown
+# (the default organ's capsule averages (117, 45, 35)), so that a cut reads as a cut.
+_PARENCHYMA_DARK = np.array([72.0, 12.0, 18.0], np.float32)
+_PARENCHYMA_LIGHT = np.array([142.0, 30.0, 36.0], np.float32)
+_SEPTUM = np.array([164.0, 72.0, 62.0], np.float32)
+_CENTRAL_VEIN = np.array([56.0, 8.0, 20.0], np.float32)
 
 #: Largest atlas side, pixels; :func:`bake_cut_texture` raises ``pixel_size`` to stay within it.
 MAX_ATLAS_SIZE = 4096

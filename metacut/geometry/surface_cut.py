@@ -9,9 +9,9 @@ splits it, with the normal ``~ blade x motion`` (the *front*). Its own 2-D param
 ``u`` = distance along the blade's path (the mean over the blade's samples) and ``v`` = distance
 along the blade, both in metres; each sweep triangle maps affinely between them and rest space.
 
-1. *Push.* Surface vertices within ``push`` of the sweep move along its normal to ``push`` from
-   it, on their own side, so no vertex lies on the sweep and no crossing lies near a corner
-   (no sliver, no degenerate crossing).
+1. *Push.* Surface vertices nearer the sweep than a tenth of their longest edge move along its
+   normal to that distance, on their own side, so no vertex lies on the sweep and no crossing
+   lies near a corner (no sliver, no degenerate crossing).
 2. *Crossings.* Surface edges crossing sweep triangles give *edge points*, sweep edges crossing
    surface triangles *sweep points* (the curve's kinks and, on the sweep's boundary, its ends),
    both by the swept surface's watertight crossing rule. Each surface triangle and sweep
@@ -58,6 +58,10 @@ JITTER_ATTEMPTS = 3
 
 #: Crossings closer than this fraction of the median surface edge are one point.
 MERGE_FRACTION = 1e-2
+
+#: Curve points nearer the sweep's boundary than this fraction of the spacing (in (u, v)) are
+#: moved onto it.
+SNAP_FRACTION = 1e-3
 
 #: Points closer than this (m, in rest or in sweep parameters) are one point.
 MERGE_DISTANCE = 1e-10
@@ -244,11 +248,15 @@ def _cut_surface(
         return None  # the blade did not move: no sweep
     grid = sweep_grid(polylines)
     edge_len = np.linalg.norm(vertices[faces] - vertices[np.roll(faces, 1, axis=1)], axis=2)
-    push = PUSH_FRACTION * float(np.median(edge_len))
+    # each vertex by a tenth of its longest edge: a cut face's long triangles need more room
+    # than the skin's (a crossing 0.3 mm from an 11 mm edge's end made a needle)
+    longest = np.zeros(len(vertices))
+    np.maximum.at(longest, faces.ravel(), np.repeat(edge_len.max(axis=1), 3))
+    push = PUSH_FRACTION * longest
     normals, areas = _normals(grid.triangles)
     live = areas > 1e-12 * float(np.max(areas, initial=0.0))
     pushed, moved = _pushed(vertices, grid.triangles[live], normals[live], push)
-    pairs = _candidate_pairs(pushed, faces, grid.triangles, live, push)
+    pairs = _candidate_pairs(pushed, faces, grid.triangles, live, float(push.max()))
     if len(pairs) == 0:
         return None
     edges, face_edges = _edges(faces)
@@ -320,6 +328,7 @@ def _cut_surface(
     rim_point, rim = rim_point[rim >= 0], rim[rim >= 0]
     rim, first = np.unique(rim, return_index=True)
     rim_point = rim_point[first]
+    _check_closed(faces_out)
     # drop the curve points no face uses (kinks and merged crossings)
     used = np.zeros(len(vertices_out), dtype=bool)
     used[faces_out] = True
@@ -364,6 +373,22 @@ def _unique_rows(
     return (unique, *rest) if rest else unique
 
 
+def _check_closed(faces: np.ndarray) -> None:
+    """Refuse a result that is not a closed, consistently oriented 2-manifold: every directed
+    edge once and its reverse once (a sweep running along an earlier cut at a small angle can
+    give crossings this cutter cannot join up)."""
+    directed = np.stack([faces, np.roll(faces, -1, axis=1)], axis=2).reshape(-1, 2)
+    width = int(faces.max(initial=0)) + 1
+    keys = directed[:, 0] * width + directed[:, 1]
+    reverse = directed[:, 1] * width + directed[:, 0]
+    keys_sorted = np.sort(keys)
+    if np.any(keys_sorted[1:] == keys_sorted[:-1]):
+        raise SurfaceCutError("the cut surface would have an edge twice in one direction")
+    at = np.clip(np.searchsorted(keys_sorted, reverse), 0, len(keys_sorted) - 1)
+    if np.any(keys_sorted[at] != reverse):
+        raise SurfaceCutError("the cut surface would have an open edge")
+
+
 # -- step 1: push -----------------------------------------------------------------------------
 
 
@@ -374,16 +399,16 @@ def _normals(triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _pushed(
-    vertices: np.ndarray, triangles: np.ndarray, normals: np.ndarray, push: float
+    vertices: np.ndarray, triangles: np.ndarray, normals: np.ndarray, push: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices within ``push`` of the triangles moved to ``push`` on their side (twice, for
-    a vertex near two triangles), and which moved."""
+    """Vertices within their ``push`` ((V,) m) of the triangles moved to it on their side
+    (twice, for a vertex near two triangles), and which moved."""
     out = vertices.copy()
     moved = np.zeros(len(vertices), dtype=bool)
     if len(triangles) == 0:
         return out, moved
     centres = triangles.mean(axis=1)
-    reach = float(np.linalg.norm(triangles - centres[:, None], axis=2).max()) + push
+    reach = float(np.linalg.norm(triangles - centres[:, None], axis=2).max()) + float(push.max())
     lower, upper = triangles.min(axis=(0, 1)) - reach, triangles.max(axis=(0, 1)) + reach
     near = np.flatnonzero(np.all((vertices >= lower) & (vertices <= upper), axis=1))
     if near.size == 0:
@@ -406,7 +431,7 @@ def _pushed(
 
 @njit(cache=True)
 def _push_offsets(points, triangles, normals, vertex, triangle, push):
-    """(V, 3) move of each point: for its nearest triangle within ``push``, along that
+    """(V, 3) move of each point: for its nearest triangle within its ``push``, along that
     triangle's normal to ``push`` on the point's side (the front for a point on it)."""
     count = points.shape[0]
     best = np.full(count, np.inf)
@@ -420,7 +445,7 @@ def _push_offsets(points, triangles, normals, vertex, triangle, push):
     out = np.zeros((count, 3))
     for i in range(count):
         t = which[i]
-        if t < 0 or best[i] >= push:
+        if t < 0 or best[i] >= push[i]:
             continue
         n = normals[t]
         side = (
@@ -428,7 +453,7 @@ def _push_offsets(points, triangles, normals, vertex, triangle, push):
             + n[1] * (points[i, 1] - triangles[t, 0, 1])
             + n[2] * (points[i, 2] - triangles[t, 0, 2])
         )
-        target = push if side >= 0.0 else -push
+        target = push[i] if side >= 0.0 else -push[i]
         for a in range(3):
             out[i, a] = (target - side) * n[a]
     return out
@@ -1053,9 +1078,13 @@ def _cut_faces(
     segs = points.segments
     # the curve's points (on a segment), merged where they coincide in (u, v); a crossing
     # whose segments merged away is no corner of a cut face
-    params = points.params
-    in_curve = np.zeros(len(params), dtype=bool)
+    in_curve = np.zeros(len(points.params), dtype=bool)
     in_curve[segs[:, :2].ravel()] = True
+    u, v = grid.u, grid.v
+    box = np.array([[u[0], v[0]], [u[-1], v[0]], [u[-1], v[-1]], [u[0], v[-1]]])
+    on_boundary = (points.sweep_edge >= 0) & grid.boundary[np.maximum(points.sweep_edge, 0)]
+    params, snapped = _snapped_to_box(points.params, box, SNAP_FRACTION * spacing)
+    on_boundary |= snapped & in_curve
     ids = np.flatnonzero(in_curve)
     group = np.full(len(params), -1, dtype=np.int64)
     group[ids] = _merge(params[ids])
@@ -1065,9 +1094,6 @@ def _cut_faces(
     curve = _unique_rows(np.sort(group[segs[:, :2]], axis=1))
     curve = curve[curve[:, 0] != curve[:, 1]]
     # the sweep's boundary, split at the curve points on it
-    u, v = grid.u, grid.v
-    box = np.array([[u[0], v[0]], [u[-1], v[0]], [u[-1], v[-1]], [u[0], v[-1]]])
-    on_boundary = (points.sweep_edge >= 0) & grid.boundary[np.maximum(points.sweep_edge, 0)]
     degree = np.bincount(segs[:, :2].ravel(), minlength=len(params))
     if np.any((degree == 1) & ~on_boundary):
         raise SurfaceCutError(
@@ -1218,6 +1244,34 @@ def _corner_points(
         side = np.where(other >= 0, np.maximum(side, beyond), side)
         corner_point[t, k] = candidates[int(np.argmin(side))]
     return corner_point
+
+
+def _snapped_to_box(
+    params: np.ndarray, box: np.ndarray, distance: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(P, 2) parameters with those within ``distance`` of the sweep's boundary moved onto it,
+    and which moved: a crossing a hair from the boundary made a cut-face triangle of three
+    points in a line with two of the boundary's."""
+    out = params.copy()
+    gaps = np.stack(
+        [
+            params[:, 1] - box[0, 1],
+            box[1, 0] - params[:, 0],
+            box[2, 1] - params[:, 1],
+            params[:, 0] - box[0, 0],
+        ],
+        axis=1,
+    )
+    side = np.argmin(gaps, axis=1)
+    near = (gaps[np.arange(len(params)), side] < distance) & (
+        gaps[np.arange(len(params)), side] > 0.0
+    )
+    for k, (axis, value) in enumerate(
+        ((1, box[0, 1]), (0, box[1, 0]), (1, box[2, 1]), (0, box[0, 0]))
+    ):
+        move = near & (side == k)
+        out[move, axis] = value
+    return out, near
 
 
 def _grid_boundary(u: np.ndarray, v: np.ndarray) -> np.ndarray:

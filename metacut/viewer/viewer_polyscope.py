@@ -97,6 +97,9 @@ clicked (the rest of the blade stands out toward the camera)."""
 MIN_SURFACE_OPACITY = 0.1
 """Lowest surface opacity the panel's slider offers (below 1 costs depth-peeling passes)."""
 
+HOME_DIRECTION = (0.3, 0.4, 1.0)
+"""From the organ's centre toward the home view's camera: the front, a little above and right."""
+
 TRANSPARENCY_PASSES = 4
 """Depth-peeling passes while the surface is see-through (polyscope's "pretty" mode)."""
 
@@ -373,6 +376,7 @@ class ViewerPolyscope(ViewerBase):
         paused: bool = False,
         grasper: Any | None = None,
         scalpel: Any | None = None,
+        view_direction: tuple[float, float, float] | None = None,
     ) -> None:
         """Args:
         offscreen: render without a window (for :meth:`screenshot`); no GUI, always playing.
@@ -385,6 +389,8 @@ class ViewerPolyscope(ViewerBase):
         paused: start paused (live only).
         grasper, scalpel: the instruments of ``sim.tools`` the mouse may drive (T switches
             between them); None for both disables grab mode (a scenario drives the tools).
+        view_direction: (3,) from the organ's centre toward the camera of the home view (its
+            length does not matter); None: from the front, a little above and to the right.
         """
         _check_window_size(window_size)
         if not MIN_SURFACE_OPACITY <= surface_opacity <= 1.0:
@@ -421,6 +427,12 @@ class ViewerPolyscope(ViewerBase):
         self._drag_point: np.ndarray | None = None
         self._drag_normal: np.ndarray | None = None
         self.surface_opacity = float(surface_opacity)
+        direction = np.array(HOME_DIRECTION if view_direction is None else view_direction, float)
+        if direction.shape != (3,) or not np.isfinite(direction).all() or not direction.any():
+            raise ViewerError(
+                f"view_direction must be 3 finite numbers, not all 0, got {view_direction!r}"
+            )
+        self.view_direction = direction / np.linalg.norm(direction)
 
     # ViewerBase
 
@@ -707,15 +719,14 @@ class ViewerPolyscope(ViewerBase):
             ps.set_ground_plane_height(float(height))
 
     def _home_view(self) -> None:
-        """Look at the organ from the front, from a little above and to the right."""
+        """Look at the organ along ``view_direction`` (from the front, a little above and to
+        the right, by default)."""
         assert self._scene is not None
         vertices = self._scene.surface_vertices
         low, high = vertices.min(axis=0), vertices.max(axis=0)
         center = 0.5 * (low + high)
         diagonal = float(np.linalg.norm(high - low)) or 1.0
-        direction = np.array([0.3, 0.4, 1.0])
-        direction /= np.linalg.norm(direction)
-        self._ps.look_at(tuple(center + 1.0 * diagonal * direction), tuple(center))
+        self._ps.look_at(tuple(center + 1.0 * diagonal * self.view_direction), tuple(center))
 
     # live GUI (called by polyscope inside frame_tick)
 
@@ -1012,8 +1023,10 @@ def save_screenshot(
     show_links: bool = False,
     show_sweeps: bool = False,
     surface_opacity: float = 1.0,
+    view_direction: tuple[float, float, float] | None = None,
 ) -> Path:
-    """Render ``sim``'s current frame offscreen to ``path`` (PNG) and return the path.
+    """Render ``sim``'s current frame offscreen to ``path`` (PNG) and return the path
+    (``view_direction``: as for :class:`ViewerPolyscope`).
 
     Raises:
         ViewerError: polyscope is missing or no offscreen backend can be had (see
@@ -1027,6 +1040,7 @@ def save_screenshot(
         show_links=show_links,
         show_sweeps=show_sweeps,
         surface_opacity=surface_opacity,
+        view_direction=view_direction,
     )
     viewer.begin(sim)
     try:

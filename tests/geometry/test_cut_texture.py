@@ -214,7 +214,7 @@ def test_parenchyma_is_continuous_and_deterministic():
     assert colour.min() >= 0 and colour.max() <= 1
     np.testing.assert_array_equal(parenchyma_colour(points), colour)
     nudged = parenchyma_colour(points + rng.normal(0, 1e-6, points.shape))  # 1 um
-    assert np.abs(nudged - colour).max() < 1e-3  # the steepest slope is ~0.1 unit per um
+    assert np.abs(nudged - colour).max() < 2e-3  # the steepest slope is ~0.2 unit per um
     other = parenchyma_colour(points, seed=1)
     assert np.abs(other - colour).mean() > 0.01  # a different pattern
 
@@ -225,7 +225,8 @@ def test_parenchyma_looks_like_liver():
     grid = spacing * np.stack([j.ravel(), k.ravel()], axis=1)  # a 6 cm square
     colour = 255 * parenchyma_colour(grid).reshape(240, 240, 3)
     red, green, blue = colour.reshape(-1, 3).mean(axis=0)
-    assert 90 < red < 150 and red > 2 * green and green > blue  # dark red-brown
+    # deep red, redder than the default capsule's brown (117, 45, 35: red / green 2.6)
+    assert 80 < red < 150 and red > 3.5 * green and blue > 0.9 * green
     # Lobules: pixels 0.75 mm apart (half a lobule) differ, pixels 0.25 mm apart less.
     half_lobule = np.abs(colour[:, 3:] - colour[:, :-3]).mean()
     fine = np.abs(colour[:, 1:] - colour[:, :-1]).mean()
@@ -288,7 +289,7 @@ def test_zero_tiles_and_empty_tiles():
     image, uvs = bake_cut_texture([])
     assert uvs == [] and image.dtype == np.uint8 and image.shape == (16, 16, 3)
     red, green, blue = image.reshape(-1, 3).mean(axis=0)
-    assert red > 2 * green and green > blue  # parenchyma
+    assert red > 3.5 * green and blue > 0.9 * green  # parenchyma
     tile, _ = ellipse_face(size=(0.02, 0.01))
     empty = CutTile(np.zeros((0, 3, 2)), np.zeros((0, 2)), np.zeros((0, 3), np.uint8))
     image, uvs = bake_cut_texture([empty, tile])

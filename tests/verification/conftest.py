@@ -66,26 +66,33 @@ def triangle_quality(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return 4.0 * np.sqrt(3.0) * area / squares
 
 
-def assert_closed_manifold(vertices: np.ndarray, faces: np.ndarray, what: str) -> None:
-    """One closed, consistently oriented 2-manifold of genus 0 with positive volume: every
-    directed edge once, its reverse once; V - E + F = 2."""
+def assert_closed_manifold(
+    vertices: np.ndarray, faces: np.ndarray, what: str, *, components: int | None = 1
+) -> None:
+    """A closed, consistently oriented 2-manifold with positive volume: every directed edge
+    once, its reverse once. With ``components`` = 1, one surface of genus 0 (V - E + F = 2);
+    None allows several components and any genus."""
     directed = np.stack([faces, np.roll(faces, -1, axis=1)], axis=2).reshape(-1, 2)
     _, counts = np.unique(directed, axis=0, return_counts=True)
     assert counts.max() == 1, f"{what}: an edge used twice in one direction (winding)"
     undirected, edge_counts = np.unique(np.sort(directed, axis=1), axis=0, return_counts=True)
     assert np.all(edge_counts == 2), f"{what}: {np.sum(edge_counts != 2)} edges not in 2 faces"
-    used = len(np.unique(faces))
-    assert used - len(undirected) + len(faces) == 2, f"{what}: Euler characteristic"
+    if components == 1:
+        used = len(np.unique(faces))
+        assert used - len(undirected) + len(faces) == 2, f"{what}: Euler characteristic"
     v0, v1, v2 = (vertices[faces[:, k]] for k in range(3))
     assert np.einsum("ij,ij->", v0, np.cross(v1, v2)) / 6.0 > 0.0, f"{what}: volume"
 
 
-def assert_pieces_closed(sim: mc.Simulation) -> list[PieceSurface]:
+def assert_pieces_closed(sim: mc.Simulation, *, components: int | None = 1) -> list[PieceSurface]:
+    """Every piece has a closed surface (``assert_closed_manifold``) and every face is in one."""
     surfaces = []
     for k, piece in enumerate(sim.pieces()):
         surface = piece.surface
         assert surface is not None, f"piece {k} has no surface"
-        assert_closed_manifold(surface.rest_vertices, surface.faces, f"piece {k}")
+        assert_closed_manifold(
+            surface.rest_vertices, surface.faces, f"piece {k}", components=components
+        )
         surfaces.append(surface)
     faces = sim.surface_faces()
     assert sum(len(s.faces) for s in surfaces) == len(faces)  # every face in one piece

@@ -376,7 +376,9 @@ def _check_after_stroke(sim: mc.Simulation, mass: float) -> None:
     # The cut surface: every piece closed and manifold, no skin vertex bound across a cut, no
     # degenerate triangle.
     assert sim.surface_cut_failures == 0
-    assert_pieces_closed(sim)
+    # a thin slice between two strokes that separates no sphere is a surface component of
+    # its own, skinned to its neighbour's spheres: several components, each closed
+    assert_pieces_closed(sim, components=None)
     surface = sim.organ.surface
     assert triangle_quality(surface.vertices, surface.faces).min() > QUALITY_FLOOR
     if sim._cutter is not None:

@@ -864,3 +864,59 @@ def test_the_live_panel_runs_with_the_scalpel_and_the_sweeps(offscreen_backend):
     result = run_python(code, env={**os.environ, "PYTHONPATH": str(REPO)})
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip().splitlines()[-1] == "3 4 ''"  # the panel drew every frame
+
+
+RENDER_A_THROUGH_CUT = """
+import numpy as np
+import metacut as mc
+from metacut.viewer.viewer_polyscope import save_screenshot
+
+sim = mc.Simulation(mc.default_organ(spheres=150))
+rest = sim.model.point_rest_positions
+low, high = rest.min(axis=0), rest.max(axis=0)
+sim.set_table(low[1] - 0.12)
+sim.pin(region=mc.Box((0.02, -1.0, -1.0), (1.0, 1.0, 1.0)))
+view = (-1.0, 0.3, 0.35)  # from the left: the held part's cut face once the rest has fallen
+save_screenshot(sim, {uncut!r}, window_size=(320, 240), view_direction=view)
+scalpel = sim.add_scalpel(length=0.2)
+start = np.array([0.0, low[1] - 0.05, low[2] - 0.02])
+scalpel.move_to(start)
+sim.step()
+scalpel.press()
+for frame in range(20):
+    scalpel.move_to(start + np.array([0.0, 0.0, (high[2] - low[2] + 0.04) * (frame + 1) / 20]))
+    sim.step()
+scalpel.lift()
+scalpel.move_to(start + np.array([0.0, 0.5, 0.0]))
+sim.step(40)
+assert len(sim.pieces()) == 2
+save_screenshot(sim, {cut!r}, window_size=(320, 240), view_direction=view)
+"""
+
+
+def _tissue_and_cut_pixels(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Organ-coloured pixels, and among them those of the cut faces' deep red (green under
+    0.55 of red; the capsule's brown has 0.62 or more under the viewer's lighting)."""
+    from PIL import Image
+
+    image = np.asarray(Image.open(path).convert("RGB")).astype(float)
+    red, green, blue = image[..., 0], image[..., 1], image[..., 2]
+    tissue = (red > green + 30) & (red > blue + 30)
+    return tissue, tissue & (green < 0.55 * red)
+
+
+def test_a_rendered_through_cut_shows_its_cut_faces_and_a_new_silhouette(
+    offscreen_backend, tmp_path
+):
+    """The default organ, its right part held, cut through at x = 0: the left part falls onto
+    a table 12 cm down. Measured: no cut-coloured pixel before, 2.6 % after; the organ's
+    silhouette changes over 25 % of the frame."""
+    uncut, cut = tmp_path / "uncut.png", tmp_path / "cut.png"
+    code = RENDER_A_THROUGH_CUT.format(uncut=str(uncut), cut=str(cut))
+    result = run_python(code, env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert result.returncode == 0, result.stderr
+    tissue_before, cut_before = _tissue_and_cut_pixels(uncut)
+    tissue_after, cut_after = _tissue_and_cut_pixels(cut)
+    assert cut_before.mean() < 0.001
+    assert cut_after.mean() > 0.01
+    assert np.mean(tissue_before != tissue_after) > 0.05

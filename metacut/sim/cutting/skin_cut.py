@@ -91,17 +91,26 @@ def cut_organ_surface(
 
 
 def binding_positions(surface: SurfaceMesh) -> np.ndarray:
-    """(V, 3) rest positions a hair (``BINDING_INSET``) inside the surface along each vertex's
-    normal, m: a lip or cut-face vertex lies on a swept surface, where the crossing rule would
-    put it on the front side whichever side it is on."""
+    """(V, 3) rest positions a vertex's skin binding is seen from, m: a vertex on a cut face
+    lies on a swept surface, where the crossing rule would put it on the front side whichever
+    side it is on, so it is moved ``BINDING_INSET`` inside, against the mean unit normal of
+    its cut faces (the skin's normals, larger and tilted, turned it the wrong way for a few
+    lip vertices of a curved cut). The others stay where they are."""
     v, f = surface.vertices, surface.faces
-    normals = np.zeros_like(v)
-    face_normals = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    out = v.copy()
+    cut = surface.materials() == CUT_FACE
+    if not cut.any():
+        return out
+    faces = f[cut]
+    normals = np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
+    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    unit = normals / np.where(length > 0.0, length, 1.0)
+    summed = np.zeros_like(v)
     for k in range(3):
-        np.add.at(normals, f[:, k], face_normals)
-    length = np.linalg.norm(normals, axis=1)
-    unit = normals / np.where(length > 0.0, length, 1.0)[:, None]
-    return v - BINDING_INSET * unit
+        np.add.at(summed, faces[:, k], unit)
+    size = np.linalg.norm(summed, axis=1, keepdims=True)
+    out -= BINDING_INSET * summed / np.where(size > 1e-9, size, np.inf)
+    return out
 
 
 def _rim_colours(surface: SurfaceMesh, uvs: np.ndarray, materials: np.ndarray) -> np.ndarray:
