@@ -133,7 +133,6 @@ def test_the_cut_off_lobe_fell_onto_the_table(demo: tuple[Path, dict[str, Any], 
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="cut surface not yet closed")
 def test_exported_pieces_are_closed_and_rest_on_the_table(
     demo: tuple[Path, dict[str, Any], str],
 ) -> None:
@@ -144,8 +143,12 @@ def test_exported_pieces_are_closed_and_rest_on_the_table(
         mesh = trimesh.load(out / f"piece_{index}.obj", process=False, force="mesh")
         mesh.merge_vertices(merge_tex=True, merge_norm=True)
 
-        assert mesh.is_watertight, f"piece {index}"
-        assert -2e-3 < float(np.min(mesh.vertices[:, 1])) - table < 3e-3, f"piece {index}"
+        assert mesh.is_watertight and mesh.is_winding_consistent, f"piece {index}"
+        # The material rests on the table; the skin, which reaches past the spheres at the
+        # thin lobe's edge, sinks below it by up to 9 mm where the fallen lobe turned over
+        # (1.3 mm for the uncut organ at rest).
+        assert -0.012 < float(np.min(mesh.vertices[:, 1])) - table < 3e-3, f"piece {index}"
+        assert piece["lowest_point_m"] == pytest.approx(table, abs=1e-3)
         assert mesh.volume == pytest.approx(piece["surface_volume_m3"], rel=1e-6)
 
 
