@@ -92,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
         low, high = rest.min(axis=0), rest.max(axis=0)
         tip = low + rng.uniform(0.0, 1.0, 3) * (high - low)
         heading = rng.uniform(0.0, 2.0 * np.pi)
-        for stroke in range(2):
+        for _stroke in range(2):
             scalpel.length = rng.uniform(0.01, 0.08)
             length = rng.uniform(0.02, 0.2)
             tips, angles = _arc(tip, heading, rng.uniform(-3.0, 3.0), length, rng.integers(3, 13))
