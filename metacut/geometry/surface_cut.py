@@ -765,6 +765,13 @@ def _merged(points: _Points, distance: float, grid: SweepGrid) -> _Points:
     n = len(points.positions)
     graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
     _, labels = connected_components(graph, directed=False)
+    # a cluster with crossings of two different edges (near a corner) is left as it is
+    on = np.flatnonzero(points.on_edge >= 0)
+    cluster_edges = np.unique(np.stack([labels[on], points.on_edge[on]], axis=1), axis=0)
+    clusters, edge_counts = np.unique(cluster_edges[:, 0], return_counts=True)
+    apart = np.isin(labels, clusters[edge_counts > 1])
+    labels = np.where(apart, labels.max() + 1 + np.arange(n), labels)
+    labels = np.unique(labels, return_inverse=True)[1].reshape(-1)
     # representative: the cluster's edge point (sweep points sort after edge points)
     rank = np.where(points.on_edge >= 0, 0, 1)
     order = np.lexsort((np.arange(n), rank, labels))
@@ -772,9 +779,6 @@ def _merged(points: _Points, distance: float, grid: SweepGrid) -> _Points:
     first[1:] = labels[order][1:] != labels[order][:-1]
     representative = np.empty(labels.max() + 1, dtype=np.int64)
     representative[labels[order][first]] = order[first]
-    edge_clusters = labels[points.on_edge >= 0]
-    if len(np.unique(edge_clusters)) != len(edge_clusters):
-        raise SurfaceCutError("two crossings of different surface edges nearly coincide")
     kept = representative
     new_index = np.full(n, -1, dtype=np.int64)
     new_index[kept] = np.arange(len(kept))
