@@ -47,6 +47,7 @@ __all__ = [
     "default_organ",
     "load_organ",
     "load_surface_mesh",
+    "write_piece_obj",
 ]
 
 
@@ -60,6 +61,7 @@ _LAZY = {
     "Box": "metacut.geometry.regions",
     "Balls": "metacut.geometry.regions",
     "SurfaceSpot": "metacut.geometry.regions",
+    "write_piece_obj": "metacut.io.export",
 }
 
 

@@ -16,6 +16,9 @@ along the blade, both in metres; each sweep triangle maps affinely between them 
    surface triangles *sweep points* (the curve's kinks and, on the sweep's boundary, its ends),
    both by the swept surface's watertight crossing rule. Each surface triangle and sweep
    triangle that meet share exactly two such points: one segment of the intersection curve.
+   Points within 1 % of an edge of each other on one face are one; kinks inside a face are
+   dropped (the curve takes the chord); a segment whose two ends are both the curve's ends is
+   split at its middle.
 3. *Skin.* Each crossed surface triangle is triangulated again (pythoncdt, in its barycentric
    coordinates, where its edges are exact lines) with its points and segments as constraints.
    Around each curve point the faces are split into sectors by the curve's edges, and each
@@ -29,7 +32,9 @@ along the blade, both in metres; each sweep triangle maps affinely between them 
    vertices, so the wound is a closed slit.
 
 The result is closed and consistently oriented wherever the input was and the sweep does not
-cross itself: every side of a through-cut is a closed 2-manifold.
+cross itself: every side of a through-cut is a closed 2-manifold. A result that is not (checked
+edge by edge) is refused with ``SurfaceCutError``; a degenerate crossing is retried with the
+sweep moved by ``JITTER`` of its size.
 """
 
 from __future__ import annotations
@@ -111,7 +116,7 @@ class SweepGrid(NamedTuple):
     params: np.ndarray
     """(T, 3, 2) float64 the (u, v) of each corner, m."""
     edges: np.ndarray
-    """(T, 3) int64 the sweep edge opposite... each triangle's edges (corner k to k + 1)."""
+    """(T, 3) int64 each triangle's edges (corner k to k + 1), into ``edge_params``."""
     edge_params: np.ndarray
     """(G, 2, 2) float64 the (u, v) of each edge's two ends."""
     edge_points: np.ndarray

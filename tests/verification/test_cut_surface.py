@@ -260,4 +260,3 @@ def test_a_cut_through_the_sofa_liver_leaves_watertight_pieces(shared_data, curv
     assert sum(volumes) == pytest.approx(organ.surface.volume(), rel=0.02)
     quality = triangle_quality(sim.organ.surface.vertices, sim.organ.surface.faces)
     assert quality.min() > QUALITY_FLOOR
-
