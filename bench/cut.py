@@ -106,16 +106,34 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _dense_organ(organ, faces_wanted: int):
-    """The organ with its surface subdivided (UVs kept) to about ``faces_wanted`` triangles
-    and bound again."""
+    """The organ with its surface split (trimesh, UVs dropped) to about ``faces_wanted``
+    triangles and bound again, as bench/deform.py does."""
     import dataclasses
 
+    import trimesh
+
     from metacut.geometry.skin_binding import bind_skin
-    from metacut.geometry.subdivision import subdivide_surface
     from metacut.geometry.surface_query import SurfaceQuery
 
-    dense = subdivide_surface(organ.surface, faces_wanted)
-    query = SurfaceQuery(organ.surface.vertices, organ.surface.faces)
+    surface = organ.surface
+    low, high = 1e-4, surface.bbox_diagonal()
+    for _ in range(30):
+        edge = np.sqrt(low * high)
+        vertices, faces = trimesh.remesh.subdivide_to_size(surface.vertices, surface.faces, edge)
+        if len(faces) > faces_wanted:
+            low = edge
+        else:
+            high = edge
+        if abs(len(faces) - faces_wanted) < 0.03 * faces_wanted:
+            break
+    dense = dataclasses.replace(
+        surface,
+        vertices=np.asarray(vertices),
+        faces=np.asarray(faces, dtype=np.int64),
+        corner_uvs=None,
+        texture=None,
+    )
+    query = SurfaceQuery(surface.vertices, surface.faces)
     indices, weights = bind_skin(dense.vertices, organ.sphere_centers, organ.sphere_radii, query)
     return dataclasses.replace(
         organ, surface=dense, skin_sphere_indices=indices, skin_weights=weights

@@ -257,7 +257,12 @@ def _cut_surface(
     # than the skin's (a crossing 0.3 mm from an 11 mm edge's end made a needle)
     longest = np.zeros(len(vertices))
     np.maximum.at(longest, faces.ravel(), np.repeat(edge_len.max(axis=1), 3))
-    push = PUSH_FRACTION * longest
+    # the copies of a point (the two sides of an earlier cut) move together: by the largest
+    _, same = np.unique(vertices, axis=0, return_inverse=True)
+    same = same.reshape(-1)
+    widest = np.zeros(same.max(initial=-1) + 1)
+    np.maximum.at(widest, same, longest)
+    push = PUSH_FRACTION * widest[same]
     normals, areas = _normals(grid.triangles)
     live = areas > 1e-12 * float(np.max(areas, initial=0.0))
     pushed, moved = _pushed(vertices, grid.triangles[live], normals[live], push)
