@@ -95,7 +95,9 @@ def main(argv: list[str] | None = None) -> int:
     result = {"mesh": Path(args.mesh).name, "spheres": organ.sphere_count}
     result.update(_run(organ, args))
     if args.dense_faces:
-        dense = _run(_dense_organ(organ, args.dense_faces), args)
+        from deform import dense_organ  # the same ~100k surface as bench/deform.py
+
+        dense = _run(dense_organ(organ, args.dense_faces), args)
         result.update({f"{key}_100k": value for key, value in dense.items()})
     if args.json:
         print(json.dumps(result))
@@ -103,41 +105,6 @@ def main(argv: list[str] | None = None) -> int:
         for key, value in result.items():
             print(f"{key:32s} {value}")
     return 0
-
-
-def _dense_organ(organ, faces_wanted: int):
-    """The organ with its surface split (trimesh, UVs dropped) to about ``faces_wanted``
-    triangles and bound again, as bench/deform.py does."""
-    import dataclasses
-
-    import trimesh
-
-    from metacut.geometry.skin_binding import bind_skin
-    from metacut.geometry.surface_query import SurfaceQuery
-
-    surface = organ.surface
-    low, high = 1e-4, surface.bbox_diagonal()
-    for _ in range(30):
-        edge = np.sqrt(low * high)
-        vertices, faces = trimesh.remesh.subdivide_to_size(surface.vertices, surface.faces, edge)
-        if len(faces) > faces_wanted:
-            low = edge
-        else:
-            high = edge
-        if abs(len(faces) - faces_wanted) < 0.03 * faces_wanted:
-            break
-    dense = dataclasses.replace(
-        surface,
-        vertices=np.asarray(vertices),
-        faces=np.asarray(faces, dtype=np.int64),
-        corner_uvs=None,
-        texture=None,
-    )
-    query = SurfaceQuery(surface.vertices, surface.faces)
-    indices, weights = bind_skin(dense.vertices, organ.sphere_centers, organ.sphere_radii, query)
-    return dataclasses.replace(
-        organ, surface=dense, skin_sphere_indices=indices, skin_weights=weights
-    )
 
 
 def _run(organ, args: argparse.Namespace) -> dict[str, object]:

@@ -40,7 +40,7 @@ def _organ(args: argparse.Namespace):
     return mc.build_organ(args.mesh, scale=args.scale, spheres=args.spheres, seed=1, quiet=True)
 
 
-def _dense_organ(organ, faces_wanted: int):
+def dense_organ(organ, faces_wanted: int):
     """The organ with its surface split to about ``faces_wanted`` triangles and re-bound."""
     import trimesh
 
@@ -151,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
         "machine": f"{platform.machine()} {platform.processor() or ''} {os.cpu_count()} cores",
     }
     result.update(_grasp_run(organ, args))
-    dense = _dense_organ(organ, args.dense_faces)
+    dense = dense_organ(organ, args.dense_faces)
     result.update({f"{k}_100k": v for k, v in _grasp_run(dense, args).items()})
     with tempfile.TemporaryDirectory() as folder:
         path = str(Path(folder) / "organ.organ")

@@ -50,7 +50,7 @@ from scipy.spatial import cKDTree
 
 from metacut.errors import SimulationError
 from metacut.geometry.surface_query import SurfaceQuery
-from metacut.geometry.swept_surface import segment_crosses_triangle
+from metacut.geometry.swept_surface import point_triangle_distance_sq, segment_crosses_triangle
 from metacut.io.surface_mesh import CUT_FACE
 
 #: Push distance (module docstring, step 1), as a fraction of the median surface edge.
@@ -448,7 +448,8 @@ def _push_offsets(points, triangles, normals, vertex, triangle, push):
     which = np.full(count, -1, dtype=np.int64)
     for k in range(vertex.shape[0]):
         i, t = vertex[k], triangle[k]
-        d = _point_triangle_distance(points[i], triangles[t])
+        p = points[i]
+        d = np.sqrt(point_triangle_distance_sq(p[0], p[1], p[2], triangles[t]))
         if d < best[i]:
             best[i] = d
             which[i] = t
@@ -467,44 +468,6 @@ def _push_offsets(points, triangles, normals, vertex, triangle, push):
         for a in range(3):
             out[i, a] = (target - side) * n[a]
     return out
-
-
-@njit(cache=True)
-def _point_triangle_distance(p, tri):
-    """Distance (m) from point p to the closed triangle ``tri`` (3, 3)."""
-    a, b, c = tri[0], tri[1], tri[2]
-    ab = b - a
-    ac = c - a
-    ap = p - a
-    d1 = ab @ ap
-    d2 = ac @ ap
-    if d1 <= 0.0 and d2 <= 0.0:
-        return np.sqrt(ap @ ap)
-    bp = p - b
-    d3 = ab @ bp
-    d4 = ac @ bp
-    if d3 >= 0.0 and d4 <= d3:
-        return np.sqrt(bp @ bp)
-    vc = d1 * d4 - d3 * d2
-    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
-        q = a + (d1 / (d1 - d3)) * ab
-        return np.sqrt((p - q) @ (p - q))
-    cp = p - c
-    d5 = ab @ cp
-    d6 = ac @ cp
-    if d6 >= 0.0 and d5 <= d6:
-        return np.sqrt(cp @ cp)
-    vb = d5 * d2 - d1 * d6
-    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
-        q = a + (d2 / (d2 - d6)) * ac
-        return np.sqrt((p - q) @ (p - q))
-    va = d3 * d6 - d5 * d4
-    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
-        q = b + ((d4 - d3) / ((d4 - d3) + (d5 - d6))) * (c - b)
-        return np.sqrt((p - q) @ (p - q))
-    denom = 1.0 / (va + vb + vc)
-    q = a + ab * (vb * denom) + ac * (vc * denom)
-    return np.sqrt((p - q) @ (p - q))
 
 
 # -- step 2: crossings ------------------------------------------------------------------------
