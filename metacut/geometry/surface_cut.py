@@ -796,19 +796,9 @@ def _edge_faces(face_edges: np.ndarray, edge_count: int) -> np.ndarray:
 
 def _params_in_triangle(grid: SweepGrid, triangles: np.ndarray, points: np.ndarray) -> np.ndarray:
     """(M, 2) sweep parameters of points lying on the given sweep triangles."""
-    tri = grid.triangles[triangles]
-    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
-    e1, e2, d = b - a, c - a, points - a
-    d11 = np.einsum("ij,ij->i", e1, e1)
-    d12 = np.einsum("ij,ij->i", e1, e2)
-    d22 = np.einsum("ij,ij->i", e2, e2)
-    d1 = np.einsum("ij,ij->i", d, e1)
-    d2 = np.einsum("ij,ij->i", d, e2)
-    det = d11 * d22 - d12 * d12
-    beta = (d22 * d1 - d12 * d2) / det
-    gamma = (d11 * d2 - d12 * d1) / det
+    coords = _barycentric_all(grid.triangles[triangles], points)
     pr = grid.params[triangles]
-    return pr[:, 0] + beta[:, None] * (pr[:, 1] - pr[:, 0]) + gamma[:, None] * (pr[:, 2] - pr[:, 0])
+    return pr[:, 0] + coords[:, :1] * (pr[:, 1] - pr[:, 0]) + coords[:, 1:] * (pr[:, 2] - pr[:, 0])
 
 
 # -- step 3: the skin -------------------------------------------------------------------------
