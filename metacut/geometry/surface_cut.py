@@ -252,20 +252,38 @@ def _cut_surface(
     if not np.any(polylines[1:] != polylines[:-1]):
         return None  # the blade did not move: no sweep
     grid = sweep_grid(polylines)
-    edge_len = np.linalg.norm(vertices[faces] - vertices[np.roll(faces, 1, axis=1)], axis=2)
+    normals, areas = _normals(grid.triangles)
+    live = areas > 1e-12 * float(np.max(areas, initial=0.0))
+    # the faces the cut can touch (boxes within reach of the sweep's): all the work is on
+    # them, the rest of the surface is carried over as it is
+    triangles = vertices[faces]
+    all_edges = np.linalg.norm(triangles - np.roll(triangles, 1, axis=1), axis=2)
+    reach = 2.0 * PUSH_FRACTION * float(all_edges.max(initial=0.0))
+    sweep = grid.triangles[live]
+    if len(sweep) == 0:
+        return None
+    lower, upper = sweep.min(axis=(0, 1)) - reach, sweep.max(axis=(0, 1)) + reach
+    near = np.all((triangles.max(axis=1) >= lower) & (triangles.min(axis=1) <= upper), axis=1)
+    sub = np.flatnonzero(near)
+    if sub.size == 0:
+        return None
+    outside = np.flatnonzero(~near)
+    all_faces_in = faces
+    faces = faces[sub]
+    edge_len = all_edges[sub]
     # each vertex by a tenth of its longest edge: a cut face's long triangles need more room
     # than the skin's (a crossing 0.3 mm from an 11 mm edge's end made a needle)
     longest = np.zeros(len(vertices))
     np.maximum.at(longest, faces.ravel(), np.repeat(edge_len.max(axis=1), 3))
     # the copies of a point (the two sides of an earlier cut) move together: by the largest
-    _, same = np.unique(vertices, axis=0, return_inverse=True)
+    used_here = np.unique(faces)
+    _, same = np.unique(vertices[used_here], axis=0, return_inverse=True)
     same = same.reshape(-1)
     widest = np.zeros(same.max(initial=-1) + 1)
-    np.maximum.at(widest, same, longest)
-    push = PUSH_FRACTION * widest[same]
-    normals, areas = _normals(grid.triangles)
-    live = areas > 1e-12 * float(np.max(areas, initial=0.0))
-    pushed, moved = _pushed(vertices, grid.triangles[live], normals[live], push)
+    np.maximum.at(widest, same, longest[used_here])
+    push = np.zeros(len(vertices))
+    push[used_here] = PUSH_FRACTION * widest[same]
+    pushed, moved = _pushed(vertices, sweep, normals[live], push)
     pairs = _candidate_pairs(pushed, faces, grid.triangles, live, float(push.max()))
     if len(pairs) == 0:
         return None
@@ -277,6 +295,8 @@ def _cut_surface(
     segments = points.segments
     # skin: split the crossed faces
     base = len(pushed)
+    corner_uvs_all, face_materials_all = corner_uvs, face_materials
+    corner_uvs, face_materials = corner_uvs[sub], face_materials[sub]
     split = _split_faces(pushed, faces, corner_uvs, face_edges, points, base)
     keep = np.ones(len(faces), dtype=bool)
     keep[split.parents_cut] = False
@@ -294,7 +314,7 @@ def _cut_surface(
     vertex_positions = np.concatenate([positions, positions[copies.source_of_extra]])
     # cut faces
     if query is None:
-        query = SurfaceQuery(vertices, faces)
+        query = SurfaceQuery(vertices, all_faces_in)
     cut = _cut_faces(grid, points, query, spacing, pushed, faces, copies.front == copies.back)
     front_of = copies.front
     back_of = copies.back
@@ -324,21 +344,26 @@ def _cut_surface(
         back = np.where(on_curve, back_of[point], back_ids[tri])[:, ::-1]
         cut_faces = [front, back]
         cut_params = [cut_vertex_params[tri], cut_vertex_params[tri][:, ::-1]]
-    faces_out = np.concatenate([all_faces, *cut_faces]) if cut_faces else all_faces
+    near_out = np.concatenate([all_faces, *cut_faces]) if cut_faces else all_faces
+    _check_closed(faces, near_out)
+    faces_out = np.concatenate([all_faces_in[outside], near_out])
     materials = np.concatenate(
-        [face_materials[parents], np.full(sum(len(c) for c in cut_faces), CUT_FACE)]
+        [
+            face_materials_all[outside],
+            face_materials[parents],
+            np.full(sum(len(c) for c in cut_faces), CUT_FACE),
+        ]
     ).astype(np.int64)
-    uvs = np.concatenate([all_uvs, *cut_params]) if cut_params else all_uvs
+    uvs = np.concatenate([corner_uvs_all[outside], all_uvs, *cut_params])
     vertices_out = np.concatenate(new_vertices)
     sources = np.full(len(vertices_out), -1, dtype=np.int64)
     sources[:base] = np.arange(base)
-    new_cut = np.arange(len(all_faces), len(faces_out), dtype=np.int64)
+    new_cut = np.arange(len(outside) + len(all_faces), len(faces_out), dtype=np.int64)
     rim = np.concatenate([copies.front, copies.back])
     rim_point = np.concatenate([np.arange(len(copies.front))] * 2)
     rim_point, rim = rim_point[rim >= 0], rim[rim >= 0]
     rim, first = np.unique(rim, return_index=True)
     rim_point = rim_point[first]
-    _check_closed(faces_out)
     # drop the curve points no face uses (kinks and merged crossings)
     used = np.zeros(len(vertices_out), dtype=bool)
     used[faces_out] = True
@@ -357,7 +382,7 @@ def _cut_surface(
         rim_vertices=index[rim].astype(np.int64),
         rim_params=points.params[rim_point],
         rim_uvs=split.point_uvs[rim_point],
-        rim_materials=face_materials[points.face[rim_point]],
+        rim_materials=face_materials[points.face[rim_point]],  # the near faces' materials
     )
 
 
@@ -383,19 +408,23 @@ def _unique_rows(
     return (unique, *rest) if rest else unique
 
 
-def _check_closed(faces: np.ndarray) -> None:
-    """Refuse a result that is not a closed, consistently oriented 2-manifold: every directed
-    edge once and its reverse once (a sweep running along an earlier cut at a small angle can
+def _check_closed(before: np.ndarray, after: np.ndarray) -> None:
+    """Refuse a cut of the faces ``before`` into the faces ``after`` that is not a consistently
+    oriented 2-manifold with the same rim: every directed edge once, each inner one with its
+    reverse, and the edges left without their reverse (where these faces meet the rest of the
+    surface) those of ``before`` (a sweep running along an earlier cut at a small angle can
     give crossings this cutter cannot join up)."""
-    directed = np.stack([faces, np.roll(faces, -1, axis=1)], axis=2).reshape(-1, 2)
-    width = int(faces.max(initial=0)) + 1
-    keys = directed[:, 0] * width + directed[:, 1]
-    reverse = directed[:, 1] * width + directed[:, 0]
-    keys_sorted = np.sort(keys)
-    if np.any(keys_sorted[1:] == keys_sorted[:-1]):
-        raise SurfaceCutError("the cut surface would have an edge twice in one direction")
-    at = np.clip(np.searchsorted(keys_sorted, reverse), 0, len(keys_sorted) - 1)
-    if np.any(keys_sorted[at] != reverse):
+    rims = []
+    for faces in (before, after):
+        directed = np.stack([faces, np.roll(faces, -1, axis=1)], axis=2).reshape(-1, 2)
+        width = int(max(before.max(initial=0), after.max(initial=0))) + 1
+        keys = np.sort(directed[:, 0] * width + directed[:, 1])
+        if np.any(keys[1:] == keys[:-1]):
+            raise SurfaceCutError("the cut surface would have an edge twice in one direction")
+        reverse = (keys % width) * width + keys // width
+        at = np.clip(np.searchsorted(keys, reverse), 0, len(keys) - 1)
+        rims.append(np.sort(keys[keys[at] != reverse]))
+    if len(rims[0]) != len(rims[1]) or np.any(rims[0] != rims[1]):
         raise SurfaceCutError("the cut surface would have an open edge")
 
 
