@@ -61,6 +61,9 @@ PUSH_FRACTION = 0.1
 JITTER = 1e-7
 JITTER_ATTEMPTS = 3
 
+#: A curve point inside a face keeps each barycentric coordinate at least this (``_off_edges``).
+EDGE_CLEARANCE = 0.01
+
 #: Crossings closer than this fraction of the median surface edge are one point.
 MERGE_FRACTION = 1e-2
 
@@ -292,6 +295,7 @@ def _cut_surface(
     points = _crossings(pushed, faces, edges, face_edges, grid, pairs, merge)
     if points is None:
         return None
+    points = _off_edges(points, pushed, faces)
     segments = points.segments
     # skin: split the crossed faces
     base = len(pushed)
@@ -680,6 +684,26 @@ def _crossings(
         segments.astype(np.int64),
     )
     return _split_lone_segments(_without_kinks(_merged(points, merge, grid), grid))
+
+
+def _off_edges(points: _Points, vertices: np.ndarray, faces: np.ndarray) -> _Points:
+    """Points inside a face (where the sweep's boundary crosses it) moved in from its edges to
+    at least ``EDGE_CLEARANCE`` of each barycentric coordinate (by at most that fraction of
+    the face): the blade's end a hair from an edge split the face into a needle of three
+    points in a line (quality 1e-15). Their sweep parameters stay."""
+    inner = np.flatnonzero(points.on_edge < 0)
+    if inner.size == 0:
+        return points
+    tri = vertices[faces[points.face[inner]]]
+    coords = _barycentric_all(tri, points.positions[inner])
+    weights = np.column_stack([1.0 - coords.sum(axis=1), coords])
+    close = weights.min(axis=1) < EDGE_CLEARANCE
+    if not close.any():
+        return points
+    moved = (1.0 - 3.0 * EDGE_CLEARANCE) * weights[close] + EDGE_CLEARANCE
+    positions = points.positions.copy()
+    positions[inner[close]] = np.einsum("ik,ikd->id", moved, tri[close])
+    return points._replace(positions=positions)
 
 
 def _split_lone_segments(points: _Points) -> _Points:

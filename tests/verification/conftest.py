@@ -54,7 +54,8 @@ def largest_force_from_rest(sim: mc.Simulation) -> float:
 
 
 #: Worst triangle quality allowed anywhere on a cut surface: 4 sqrt(3) area / (sum of squared
-#: edges), 1 for an equilateral triangle (measured over 300 random strokes: 0.0055).
+#: edges), 1 for an equilateral triangle (the worst over bench/cut_surface_fuzz.py's 100 strokes:
+#: 0.0026).
 QUALITY_FLOOR = 1e-3
 
 

@@ -15,6 +15,7 @@ from metacut.errors import OrganFileError
 from metacut.geometry.node_lattice import connected_pieces
 from metacut.geometry.sphere_graph import adjacency_csr, laplacian_rest
 from tests.verification.conftest import (
+    QUALITY_FLOOR,
     assert_pieces_closed,
     assert_two_pieces_split_by_plane,
     box_organ,
@@ -372,12 +373,12 @@ def _check_after_stroke(sim: mc.Simulation, mass: float) -> None:
     assert sim._stroke is None and sim.model.point_count == 5 * sim.model.sphere_count
     # The cut surface: every piece closed and manifold (a thin slice between two strokes that
     # separates no sphere is a surface component of its own, skinned to its neighbour's
-    # spheres: several components, each closed), no triangle of zero area. What does not hold
-    # yet for every stroke (a skin left closed, vertices of a sphere-less slice bound across a
-    # cut, slivers under QUALITY_FLOOR) is counted by bench/cut_surface_fuzz.py.
+    # spheres: several components, each closed), no triangle under the quality floor. What
+    # does not hold yet for every stroke (a skin left closed, vertices of a sphere-less slice
+    # bound across a cut) is counted by bench/cut_surface_fuzz.py.
     assert_pieces_closed(sim, components=None)
     surface = sim.organ.surface
-    assert triangle_quality(surface.vertices, surface.faces).min() > 0.0
+    assert triangle_quality(surface.vertices, surface.faces).min() > QUALITY_FLOOR
 
 
 def _split_without_a_cut(organ: mc.Organ, x: float) -> mc.Organ:
