@@ -110,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
 def _run(organ, args: argparse.Namespace) -> dict[str, object]:
     """The two strokes on ``organ``: the figures of the module docstring."""
     import metacut as mc
-    from metacut.io.surface_mesh import CUT_FACE
+    from metacut.io.surface_mesh import CUT_FACE, triangle_quality
 
     sim = mc.Simulation(organ, node_spacing=args.spacing)
     rest = sim.model.point_rest_positions
@@ -159,15 +159,7 @@ def _run(organ, args: argparse.Namespace) -> dict[str, object]:
     gc.unfreeze()  # so that the interpreter's exit frees everything (nanobind checks)
     cutting = np.array(cut_first + cut_second)
     surface_after = sim.organ.surface
-    v, f = surface_after.vertices, surface_after.faces
-    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
-    quality = (
-        4.0
-        * np.sqrt(3.0)
-        * 0.5
-        * np.linalg.norm(np.cross(b - a, c - a), axis=1)
-        / ((b - a) ** 2 + (c - b) ** 2 + (a - c) ** 2).sum(axis=1)
-    )
+    quality = triangle_quality(surface_after.vertices, surface_after.faces)
     return {
         "surface_faces": organ.surface.face_count,
         "node_spacing_m": args.spacing,

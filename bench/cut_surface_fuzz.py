@@ -59,13 +59,6 @@ def _closed(faces: np.ndarray) -> bool:
     return bool(np.all(undirected == 2)) and len(unique) == len(directed)
 
 
-def _quality(vertices: np.ndarray, faces: np.ndarray) -> float:
-    a, b, c = (vertices[faces[:, k]] for k in range(3))
-    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
-    squares = ((b - a) ** 2 + (c - b) ** 2 + (a - c) ** 2).sum(axis=1)
-    return float((4.0 * np.sqrt(3.0) * area / squares).min())
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--pairs", type=int, default=50)
@@ -75,6 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     import metacut as mc
+    from metacut.io.surface_mesh import triangle_quality
     from metacut.sim.cutting.finish import bound_across
     from metacut.sim.cutting.skin_cut import binding_positions
 
@@ -108,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
             )
             across = bound_across(sim.organ, binding_positions(surface), sim._cutter.crosses)
             counts["strokes_with_vertices_bound_across"] += bool(across.any())
-            quality = _quality(surface.vertices, surface.faces)
+            quality = float(triangle_quality(surface.vertices, surface.faces).min())
             counts["strokes_with_quality_under_1e-3"] += quality < 1e-3
             worst = min(worst, quality)
             # the second stroke passes a point of the first's path 3 cm after its start, at

@@ -21,7 +21,7 @@ from metacut.geometry.skin_binding import bind_skin
 from metacut.geometry.surface_cut import SurfaceCutError
 from metacut.geometry.surface_query import SurfaceQuery
 from metacut.geometry.swept_surface import SweptSurface
-from metacut.io.surface_mesh import SurfaceMesh
+from metacut.io.surface_mesh import SurfaceMesh, enclosed_volume
 from metacut.model.body import BodyModel, build_body
 from metacut.model.control import Control, ToolKind
 from metacut.model.material import Material
@@ -389,8 +389,7 @@ class Simulation:
         self._stroke: Stroke | None = None
         # a stroke whose finish lift(wait=False) handed to the coming frames, and its stages
         self._finishing: tuple[Stroke, Iterator[None], FinishUndo] | None = None
-        self._surface_query: SurfaceQuery | None = None
-        self._query_surface: SurfaceMesh | None = None  # the surface _surface_query is of
+        self._surface_query: SurfaceQuery | None = None  # of the rest surface; see _queries
         self.surface_cut_failures = 0
         self.surface_cut_seconds: list[float] = []  # per stroke, its surface cut at the finish
         self.stroke_seconds: list[float] = []
@@ -439,16 +438,15 @@ class Simulation:
         :meth:`_prepare_organ` beforehand, or now)."""
         if prepared is None:
             prepared = self._prepare_organ(organ)
+        surface = organ.surface
+        if self._surface_query is not None and surface is not self.organ.surface:
+            # a cut changed the surface: its inside queries are for the new one
+            self._surface_query = SurfaceQuery(surface.vertices, surface.faces)
         self.organ = organ
         self._free_model = prepared.model
         self._cut_sweep: SweptSurface | None = prepared.cut_sweep
         self.model: BodyModel = self._free_model
         self.solver = prepared.solver
-        surface = organ.surface
-        if self._surface_query is not None and surface is not self._query_surface:
-            # a cut changed the surface: its inside queries are for the new one
-            self._surface_query = SurfaceQuery(surface.vertices, surface.faces)
-        self._query_surface = surface
         self._faces = np.ascontiguousarray(surface.faces, dtype=np.int64)
         self._rest_vertices = np.ascontiguousarray(surface.vertices, dtype=np.float64)
         skin_indices = np.ascontiguousarray(organ.skin_sphere_indices, dtype=np.int64)
@@ -673,8 +671,7 @@ class Simulation:
         length = _positive("scalpel length", length, "m")
         toughness = _positive("scalpel toughness", toughness, "J/m^2", allow_zero=True)
         warm_up_cutting()
-        if self._surface_query is None:  # the skin rebinding at a stroke's end needs it
-            self._surface_query = SurfaceQuery(self._rest_vertices, self._faces)
+        self._queries()  # built now: a stroke's finish needs them
         tool = Scalpel(self, len(self.tools), length, toughness)
         self._add_tool(tool, position, 0.0, length, 0.0)
         return tool
@@ -957,19 +954,23 @@ class Simulation:
             raise SimulationError(f"the cut organ did not settle: {problem}")
         self._skin()
 
+    def _queries(self) -> SurfaceQuery:
+        """Inside and distance queries of the rest surface (built on first use)."""
+        if self._surface_query is None:
+            self._surface_query = SurfaceQuery(self._rest_vertices, self._faces)
+        return self._surface_query
+
     def _rebind_vertices(
         self, organ: Organ, positions: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """Skin binding of (M, 3) rest binding positions to ``organ``'s spheres that they see,
         neither through the surface nor across a swept surface."""
-        if self._surface_query is None:
-            self._surface_query = SurfaceQuery(self._rest_vertices, self._faces)
         cutter = self._cutter
         return bind_skin(
             positions,
             organ.sphere_centers,
             organ.sphere_radii,
-            self._surface_query,
+            self._queries(),
             max_spheres=organ.skin_sphere_indices.shape[1],
             blocked=None if cutter is None else cutter.crosses,
         )
@@ -978,11 +979,9 @@ class Simulation:
         """``surface`` opened along a stroke's rest ``polylines`` and closed by cut faces
         (``skin_cut.cut_organ_surface``). A cut the surface code cannot make consistent
         leaves the surface as it is, with a warning (the volume is cut all the same)."""
-        if self._surface_query is None:
-            self._surface_query = SurfaceQuery(self._rest_vertices, self._faces)
         start = time.perf_counter()
         try:
-            return cut_organ_surface(surface, polylines, self.node_spacing, self._surface_query)
+            return cut_organ_surface(surface, polylines, self.node_spacing, self._queries())
         except SurfaceCutError as error:
             self.surface_cut_failures += 1
             warnings.warn(
@@ -1008,6 +1007,7 @@ class Simulation:
             pieces = body_pieces(self._free_model, region.node_points, region.neighbors)
         return with_surfaces(
             pieces,
+            self._free_model.sphere_count,
             self.organ.surface,
             self.state.surface_vertices,
             self.organ.skin_sphere_indices,
@@ -1263,6 +1263,4 @@ class Simulation:
 
     def surface_volume(self) -> float:
         """Volume enclosed by the skinned surface, m^3 (divergence theorem)."""
-        v = self.state.surface_vertices
-        f = self._faces
-        return float(np.einsum("ij,ij->", v[f[:, 0]], np.cross(v[f[:, 1]], v[f[:, 2]])) / 6.0)
+        return enclosed_volume(self.state.surface_vertices, self._faces)

@@ -88,7 +88,7 @@ class SurfaceCut(NamedTuple):
         faces: (F', 3) int64, counter-clockwise seen from outside.
         face_materials: (F',) int64: the input's for skin faces, ``CUT_FACE`` for new ones.
         corner_uvs: (F', 3, 2) float64: the input's UVs (interpolated on split faces); on the
-            new cut faces, their sweep parameters (m), which :func:`cut_faces_uvs` replaces.
+            new cut faces, their sweep parameters (m), for the cut texture's baking to replace.
         vertex_sources: (V',) int64 the input vertex each vertex is (-1 for new ones).
         moved: (V,) bool input vertices the push moved.
         new_cut_faces: (C,) int64 indices (into ``faces``) of this stroke's cut faces.
@@ -314,7 +314,7 @@ def _cut_surface(
     )
     # rewrite faces with their sector copies
     all_faces[face_copy[:, 0], face_copy[:, 1]] = face_copy[:, 2]
-    vertex_count = base + len(points.positions) + copies.extra
+    vertex_count = base + len(points.positions) + len(copies.source_of_extra)
     vertex_positions = np.concatenate([positions, positions[copies.source_of_extra]])
     # cut faces
     if query is None:
@@ -1000,7 +1000,6 @@ def _triangulate(xy: np.ndarray, constraints: np.ndarray, where: object) -> np.n
 class _Copies(NamedTuple):
     front: np.ndarray  # (P,) the copy of each curve point on the sweep's front side
     back: np.ndarray  # (P,) ... on its back side
-    extra: int  # copies made beyond the points themselves
     source_of_extra: np.ndarray  # (extra,) the vertex each extra copy copies
 
 
@@ -1071,7 +1070,6 @@ def _sectors(
     copies = _Copies(
         front=front,
         back=back,
-        extra=len(extra),
         source_of_extra=sector_vertex[extra],
     )
     return copies, np.stack([face[rewrite], k[rewrite], copy_id[sector][rewrite]], axis=1)

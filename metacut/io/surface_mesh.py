@@ -78,9 +78,8 @@ class SurfaceMesh:
         return int(self.faces.shape[0])
 
     def volume(self) -> float:
-        """Enclosed volume, m^3, by the divergence theorem: V = (1/6) sum v0 . (v1 x v2)."""
-        v0, v1, v2 = (self.vertices[self.faces[:, k]] for k in range(3))
-        return float(np.einsum("ij,ij->", v0, np.cross(v1, v2)) / 6.0)
+        """Enclosed volume, m^3 (:func:`enclosed_volume`)."""
+        return enclosed_volume(self.vertices, self.faces)
 
     def bbox_diagonal(self) -> float:
         """Length of the axis-aligned bounding box diagonal, m."""
@@ -96,6 +95,22 @@ class SurfaceMesh:
         """(F,) float64, m^2."""
         v0, v1, v2 = (self.vertices[self.faces[:, k]] for k in range(3))
         return 0.5 * np.linalg.norm(np.cross(v1 - v0, v2 - v0), axis=1)
+
+
+def enclosed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Volume (m^3) enclosed by a closed, outward triangle surface ((V, 3) m, (F, 3)), by the
+    divergence theorem: V = (1/6) sum v0 . (v1 x v2)."""
+    v0, v1, v2 = (vertices[faces[:, k]] for k in range(3))
+    return float(np.einsum("ij,ij->", v0, np.cross(v1, v2)) / 6.0)
+
+
+def triangle_quality(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F,) 4 sqrt(3) area / sum of squared edge lengths of each triangle: 1 equilateral, 0
+    degenerate ((V, 3) m, (F, 3))."""
+    a, b, c = (vertices[faces[:, k]] for k in range(3))
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    squares = ((b - a) ** 2 + (c - b) ** 2 + (a - c) ** 2).sum(axis=1)
+    return 4.0 * np.sqrt(3.0) * area / squares
 
 
 def load_surface_mesh(

@@ -19,6 +19,8 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
+from metacut.geometry.skin_binding import blend_skin
+
 SWEEP_MAPPING_SPHERES = 4
 """Sphere centres that place each swept vertex."""
 
@@ -30,12 +32,14 @@ class SphereBinding:
     Attributes:
         spheres: (N, k) int64 sphere indices.
         weights: (N, k) float64, each row summing to 1.
-        offsets: (N, k, 3) float64, m: the point minus each sphere's rest centre.
+        points: (N, 3) float64, m: the points at rest.
+        rest_centres: (S, 3) float64, m: the spheres' rest centres.
     """
 
     spheres: np.ndarray
     weights: np.ndarray
-    offsets: np.ndarray
+    points: np.ndarray
+    rest_centres: np.ndarray
 
     @property
     def point_count(self) -> int:
@@ -43,16 +47,18 @@ class SphereBinding:
 
     def positions(self, centres: np.ndarray, rotations: np.ndarray) -> np.ndarray:
         """(N, 3) float64, m: the points carried by the spheres' current ``centres`` (S, 3) m
-        and ``rotations`` (S, 3, 3) (rest to world)."""
-        local = np.einsum("nkij,nkj->nki", rotations[self.spheres], self.offsets)
-        return np.einsum("nk,nki->ni", self.weights, centres[self.spheres] + local)
+        and ``rotations`` (S, 3, 3) (rest to world), as the skin's blend carries a vertex."""
+        return blend_skin(
+            self.spheres, self.weights, self.points, self.rest_centres, centres, rotations
+        )
 
     def extended(self, other: SphereBinding) -> SphereBinding:
         """This binding followed by ``other``'s points."""
         return SphereBinding(
             spheres=np.concatenate([self.spheres, other.spheres]),
             weights=np.concatenate([self.weights, other.weights]),
-            offsets=np.concatenate([self.offsets, other.offsets]),
+            points=np.concatenate([self.points, other.points]),
+            rest_centres=self.rest_centres,
         )
 
 
@@ -67,8 +73,7 @@ def bind_to_spheres(
     nearest = np.asarray(nearest, dtype=np.int64).reshape(len(points), k)
     weights = 1.0 / np.maximum(distance, 1e-9) ** 2
     weights /= weights.sum(axis=1, keepdims=True)
-    offsets = points[:, None, :] - rest_centres[nearest]
-    return SphereBinding(spheres=nearest, weights=weights, offsets=offsets)
+    return SphereBinding(spheres=nearest, weights=weights, points=points, rest_centres=rest_centres)
 
 
 def swept_triangles(sim: Any) -> np.ndarray:

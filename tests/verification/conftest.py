@@ -7,7 +7,7 @@ import pytest
 import trimesh
 
 import metacut as mc
-from metacut.io.surface_mesh import SurfaceMesh
+from metacut.io.surface_mesh import SurfaceMesh, enclosed_volume
 from metacut.sim.cutting.pieces import PieceSurface
 
 
@@ -42,6 +42,28 @@ def assert_two_pieces_split_by_plane(sim: mc.Simulation, organ: mc.Organ, plane:
     assert sum(p.rest_volume for p in pieces) == pytest.approx(organ.surface.volume(), rel=0.02)
 
 
+def cut_sofa_liver(organ: mc.Organ, *, bend: float = 0.0) -> tuple[mc.Simulation, float]:
+    """A through-cut of the SOFA liver, gravity off, no pins: a vertical blade taller than the
+    liver sweeps across it along z in 30 frames at x = its middle + 1.3 mm, bowed ``bend`` m
+    along x at its middle (a sine arc). Returns the simulation and the plane's x, m."""
+    sim = mc.Simulation(organ, gravity=(0.0, 0.0, 0.0))
+    vertices = organ.surface.vertices
+    lower, upper = vertices.min(axis=0), vertices.max(axis=0)
+    plane = 0.5 * (lower[0] + upper[0]) + 0.0013
+    scalpel = sim.add_scalpel(length=upper[1] - lower[1] + 0.06)
+    start = np.array([plane, lower[1] - 0.03, lower[2] - 0.01])
+    scalpel.move_to(start)
+    sim.step()
+    scalpel.press()
+    for frame in range(30):
+        t = (frame + 1) / 30
+        offset = np.array([bend * np.sin(np.pi * t), 0.0, (upper[2] - lower[2] + 0.02) * t])
+        scalpel.move_to(start + offset)
+        sim.step()
+    scalpel.lift()
+    return sim, plane
+
+
 def largest_force_from_rest(sim: mc.Simulation) -> float:
     """N: the largest force that would move a point as far as one step from the model's rest
     positions (at rest velocity) moves it in a substep (0 for a stress-free rest state)."""
@@ -53,18 +75,10 @@ def largest_force_from_rest(sim: mc.Simulation) -> float:
     return float((sim.model.point_masses * moved / h**2).max())
 
 
-#: Worst triangle quality allowed anywhere on a cut surface: 4 sqrt(3) area / (sum of squared
-#: edges), 1 for an equilateral triangle (the worst over bench/cut_surface_fuzz.py's 100 strokes:
-#: 0.0026).
+#: Worst triangle quality allowed anywhere on a cut surface (``triangle_quality``: 4 sqrt(3)
+#: area / sum of squared edges, 1 equilateral); the worst over bench/cut_surface_fuzz.py's 100
+#: strokes is 0.0026.
 QUALITY_FLOOR = 1e-3
-
-
-def triangle_quality(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(F,) 4 sqrt(3) area / sum of squared edge lengths (1 equilateral, 0 degenerate)."""
-    a, b, c = (vertices[faces[:, k]] for k in range(3))
-    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
-    squares = ((b - a) ** 2 + (c - b) ** 2 + (a - c) ** 2).sum(axis=1)
-    return 4.0 * np.sqrt(3.0) * area / squares
 
 
 def assert_closed_manifold(
@@ -81,8 +95,7 @@ def assert_closed_manifold(
     if components == 1:
         used = len(np.unique(faces))
         assert used - len(undirected) + len(faces) == 2, f"{what}: Euler characteristic"
-    v0, v1, v2 = (vertices[faces[:, k]] for k in range(3))
-    assert np.einsum("ij,ij->", v0, np.cross(v1, v2)) / 6.0 > 0.0, f"{what}: volume"
+    assert enclosed_volume(vertices, faces) > 0.0, f"{what}: volume"
 
 
 def assert_pieces_closed(sim: mc.Simulation, *, components: int | None = 1) -> list[PieceSurface]:

@@ -13,6 +13,7 @@ from metacut.sim.cutting.node_region import MAX_CONDITION, MIN_NEIGHBORS
 from tests.verification.conftest import (
     assert_two_pieces_split_by_plane,
     box_organ,
+    cut_sofa_liver,
     largest_force_from_rest,
 )
 
@@ -256,21 +257,7 @@ def liver_cut(shared_data) -> LiverCut:
     organ = mc.build_organ(
         shared_data / "sofa" / "liver-smoothUV.obj", scale=0.03, spheres=200, seed=1, quiet=True
     )
-    sim = mc.Simulation(organ, gravity=(0.0, 0.0, 0.0))
-    vertices = organ.surface.vertices
-    lower, upper = vertices.min(axis=0), vertices.max(axis=0)
-    plane = 0.5 * (lower[0] + upper[0]) + 0.0013
-    scalpel = sim.add_scalpel(length=upper[1] - lower[1] + 0.06)
-    start = np.array([plane, lower[1] - 0.03, lower[2] - 0.01])
-    scalpel.move_to(start)
-    sim.step()
-    scalpel.press()
-    for frame in range(30):
-        scalpel.move_to(
-            start + np.array([0.0, 0.0, (upper[2] - lower[2] + 0.02) * (frame + 1) / 30])
-        )
-        sim.step()
-    scalpel.lift()
+    sim, plane = cut_sofa_liver(organ)
     return LiverCut(organ, sim, plane)
 
 

@@ -10,13 +10,13 @@ import pytest
 import trimesh
 
 import metacut as mc
-from metacut.io.surface_mesh import CUT_FACE
+from metacut.io.surface_mesh import CUT_FACE, triangle_quality
 from metacut.sim.cutting.pieces import PieceSurface
 from tests.verification.conftest import (
     QUALITY_FLOOR,
     assert_pieces_closed,
     box_organ,
-    triangle_quality,
+    cut_sofa_liver,
 )
 from tests.verification.test_cutting import CUT_X, HEIGHT, LENGTH, WIDTH, _through_cut
 
@@ -234,22 +234,7 @@ def test_a_cut_through_the_sofa_liver_leaves_watertight_pieces(shared_data, curv
     organ = mc.build_organ(
         shared_data / "sofa" / "liver-smoothUV.obj", scale=0.03, spheres=200, seed=1, quiet=True
     )
-    sim = mc.Simulation(organ, gravity=(0.0, 0.0, 0.0))
-    vertices = organ.surface.vertices
-    lower, upper = vertices.min(axis=0), vertices.max(axis=0)
-    middle = 0.5 * (lower[0] + upper[0]) + 0.0013
-    scalpel = sim.add_scalpel(length=upper[1] - lower[1] + 0.06)
-    start = np.array([middle, lower[1] - 0.03, lower[2] - 0.01])
-    scalpel.move_to(start)
-    sim.step()
-    scalpel.press()
-    depth = upper[2] - lower[2] + 0.02
-    for frame in range(30):
-        t = (frame + 1) / 30
-        bend = 0.04 * np.sin(np.pi * t) if curved else 0.0  # an arc 4 cm out at its middle
-        scalpel.move_to(start + np.array([bend, 0.0, depth * t]))
-        sim.step()
-    scalpel.lift()
+    sim, _ = cut_sofa_liver(organ, bend=0.04 if curved else 0.0)  # an arc 4 cm out
     surfaces = assert_pieces_closed(sim)
     assert len(surfaces) >= 2
     volumes = []

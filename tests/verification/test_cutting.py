@@ -14,13 +14,13 @@ import metacut as mc
 from metacut.errors import OrganFileError
 from metacut.geometry.node_lattice import connected_pieces
 from metacut.geometry.sphere_graph import adjacency_csr, laplacian_rest
+from metacut.io.surface_mesh import triangle_quality
 from tests.verification.conftest import (
     QUALITY_FLOOR,
     assert_pieces_closed,
     assert_two_pieces_split_by_plane,
     box_organ,
     largest_force_from_rest,
-    triangle_quality,
 )
 
 LENGTH, HEIGHT, WIDTH = 0.1, 0.04, 0.04

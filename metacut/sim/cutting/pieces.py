@@ -9,7 +9,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from metacut.geometry.node_lattice import connected_pieces
-from metacut.io.surface_mesh import SurfaceMesh
+from metacut.io.surface_mesh import SurfaceMesh, enclosed_volume
 from metacut.model.body import BodyModel
 
 
@@ -42,8 +42,7 @@ class PieceSurface:
 
     def volume(self) -> float:
         """Enclosed volume of the skinned surface, m^3 (divergence theorem)."""
-        v0, v1, v2 = (self.vertices[self.faces[:, k]] for k in range(3))
-        return float(np.einsum("ij,ij->", v0, np.cross(v1, v2)) / 6.0)
+        return enclosed_volume(self.vertices, self.faces)
 
 
 @dataclass(frozen=True, eq=False)
@@ -122,6 +121,7 @@ def surface_components(faces: np.ndarray, vertex_count: int) -> tuple[np.ndarray
 
 def with_surfaces(
     pieces: list[Piece],
+    sphere_count: int,
     surface: SurfaceMesh,
     vertices: np.ndarray,
     skin_indices: np.ndarray,
@@ -132,12 +132,11 @@ def with_surfaces(
 
     Args:
         pieces: from :func:`body_pieces`.
+        sphere_count: spheres of the body they are pieces of.
         surface: the organ's rest surface (faces, UVs, materials, textures).
         vertices: (V, 3) float64 its skinned positions now, m.
         skin_indices, skin_weights: (V, K) the spheres each vertex follows and their weights.
     """
-    sphere_count = 1 + max((int(p.spheres.max(initial=-1)) for p in pieces), default=-1)
-    sphere_count = max(sphere_count, int(skin_indices.max(initial=-1)) + 1)
     owner = np.full(sphere_count, -1, dtype=np.int64)
     for k, piece in enumerate(pieces):
         owner[piece.spheres] = k
